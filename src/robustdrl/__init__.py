@@ -1,0 +1,24 @@
+"""robustdrl: robust reinforcement learning through a distributional risk-averse objective.
+
+Act on mean − α·std of a learned return distribution instead of its mean, and measure how well the
+policy keeps its return when the physics change.
+"""
+
+from robustdrl.agents import ALGOS, QRDQN, QRDQNConfig
+from robustdrl.envs import make_env
+from robustdrl.errors import InvalidInputError, RunFolderError
+from robustdrl.risk import quantile_fractions, risk_adjusted_value
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ALGOS", "QRDQN", "InvalidInputError", "QRDQNConfig", "RunFolderError", "load", "make_env",
+    "quantile_fractions", "risk_adjusted_value",
+]
+
+
+def load(path, env=None):
+    """Load any agent from a run folder (the algo is read from its config.json)."""
+    from robustdrl.agents.base import Agent
+
+    return Agent.load(path, env=env)

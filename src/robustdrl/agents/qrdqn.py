@@ -1,0 +1,399 @@
+"""QR-DQN with the standard-deviation penalty (discrete actions).
+
+The paper's discrete algorithm (appendix B.2 and C of the seed): a quantile-regression DQN
+(Dabney et al. 2018) whose greedy steps rank actions by the risk-adjusted value
+
+    ξ_α(θ(s, a)) = mean_m θ_m(s, a) − α · std_m θ_m(s, a)                       (paper §4, ξ)
+
+instead of the mean. Network θ(s) ∈ R^{|A|×M} with M atoms at τ_m = (2m − 1)/(2M); target network θ̄.
+
+Where the penalty applies is chosen by ``penalize`` (the paper's ablation, appendix C):
+
+- ``train``: the ε-greedy behaviour policy's greedy action and the target's greedy action
+  a* = argmax_a ξ_α(θ̄(s', a)) use ξ_α; the target atoms stay r + γ (1 − terminated) θ̄(s', a*).
+- ``test``: the evaluation policy is argmax_a ξ_α(θ(s, a)).
+- ``both``: the paper's algorithm ("full penalization"); ``none``: plain QR-DQN.
+
+α = 0 (or ``penalize="none"``) is plain QR-DQN exactly. The loss is the quantile Huber loss summed
+over the current quantiles and averaged over the target atoms (Dabney et al., eq. 10).
+Bootstrapping goes through time-limit truncations and stops only at ``terminated``.
+
+The functional core is ``init``, ``act``, ``update`` and ``train_phase``; :class:`QRDQN` is the
+SB3-shaped face around it. Training schedule semantics follow Stable-Baselines3 (the paper's
+baselines): every ``train_freq`` env steps, ``gradient_steps`` updates; the target network is
+updated every ``target_update_interval`` *env steps* with Polyak coefficient ``tau``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax import Array
+
+from robustdrl.agents.base import OffPolicyAgent
+from robustdrl.configs import check_alpha, check_penalize, require
+from robustdrl.errors import InvalidInputError
+from robustdrl.losses import quantile_huber_loss
+from robustdrl.networks import QuantileQNetwork
+from robustdrl.replay import ReplayBuffer, Transition, replay_gather, replay_sample_indices
+from robustdrl.risk import quantile_fractions, quantile_mean, risk_adjusted_value
+
+
+@dataclass(frozen=True)
+class QRDQNConfig:
+    """Hyperparameters of QR-DQN with the std penalty.
+
+    The named configs ``cartpole`` and ``acrobot`` are the seed's tables (appendix D). Readings we
+    chose where the tables are ambiguous:
+
+    - *Target smoothing 0.005 next to target update interval 10 (CartPole) / 250 (Acrobot).* The
+      tables' other values (lr 2.3e-3, batch 64, 10 quantiles, 256:256; lr 6.3e-4, batch 128, buffer
+      50k, 25 quantiles, 4 gradient steps) are exactly RL Zoo's tuned QR-DQN settings, which use
+      Stable-Baselines3's default ``tau = 1``: a hard copy every ``target_update_interval`` env steps.
+      A 0.005 Polyak step only every 250 env steps (Acrobot) would leave the target essentially frozen
+      at its initialisation for the whole 100k-step run, so we read 0.005 as carried over from the
+      continuous table and use ``tau = 1``. ``tau`` stays configurable.
+    - *Gradient steps per iteration 1 (CartPole).* We use RL Zoo's schedule that the rest of the row
+      comes from: 128 gradient steps every 256 env steps (24.6k updates in 50k steps). Acrobot: 4
+      gradient steps every 4 env steps, as in the table.
+    - *GAE λ 0.95 in the QR-DQN column* has no meaning for a value-based method and is ignored.
+    - Exploration (not in the tables): RL Zoo's linear ε schedule (CartPole 1 → 0.04 over 16% of
+      training; Acrobot 1 → 0.1 over 12%), learning starts 1000 (CartPole) / 0 (Acrobot), and
+      sb3-contrib's optimiser defaults: Adam ε = 0.01 / batch_size, no gradient clipping.
+    """
+
+    learning_rate: float = 2.3e-3
+    buffer_size: int = 100_000
+    learning_starts: int = 1_000
+    batch_size: int = 64
+    gamma: float = 0.99
+    tau: float = 1.0
+    target_update_interval: int = 10
+    train_freq: int = 256
+    gradient_steps: int = 128
+    n_quantiles: int = 10
+    kappa: float = 1.0
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "relu"
+    exploration_fraction: float = 0.16
+    exploration_initial_eps: float = 1.0
+    exploration_final_eps: float = 0.04
+    max_grad_norm: float | None = None
+    adam_eps: float | None = None
+
+    def __post_init__(self) -> None:
+        require(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate}")
+        require(self.buffer_size >= 1, f"buffer_size must be >= 1, got {self.buffer_size}")
+        require(self.learning_starts >= 0, f"learning_starts must be >= 0, got {self.learning_starts}")
+        require(self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}")
+        require(0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma}")
+        require(0.0 < self.tau <= 1.0, f"tau must be in (0, 1], got {self.tau}")
+        require(self.target_update_interval >= 1, "target_update_interval must be >= 1")
+        require(self.train_freq >= 1, f"train_freq must be >= 1, got {self.train_freq}")
+        require(self.gradient_steps >= 1 or self.gradient_steps == -1,
+                "gradient_steps must be >= 1, or -1 for 'as many as env steps collected'")
+        require(self.n_quantiles >= 1, f"n_quantiles must be >= 1, got {self.n_quantiles}")
+        require(self.kappa >= 0, f"kappa must be >= 0, got {self.kappa}")
+        require(len(self.hidden) >= 1 and all(int(h) >= 1 for h in self.hidden),
+                f"hidden must be a non-empty list of positive widths, got {self.hidden}")
+        require(0.0 < self.exploration_fraction <= 1.0, "exploration_fraction must be in (0, 1]")
+        require(0.0 <= self.exploration_final_eps <= 1.0 and 0.0 <= self.exploration_initial_eps <= 1.0,
+                "exploration epsilons must be in [0, 1]")
+        require(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or null")
+        require(self.adam_eps is None or self.adam_eps > 0, "adam_eps must be > 0 or null")
+
+    @property
+    def updates_per_phase(self) -> int:
+        return self.train_freq if self.gradient_steps == -1 else self.gradient_steps
+
+
+CONFIGS: dict[str, QRDQNConfig] = {
+    # Seed appendix D, "best hyperparameters for CartPole-v1" (+ RL Zoo schedule, see docstring).
+    "cartpole": QRDQNConfig(),
+    # Seed appendix D, "best hyperparameters for Acrobot-v1".
+    "acrobot": QRDQNConfig(
+        learning_rate=6.3e-4,
+        buffer_size=50_000,
+        learning_starts=0,
+        batch_size=128,
+        target_update_interval=250,
+        train_freq=4,
+        gradient_steps=4,
+        n_quantiles=25,
+        exploration_fraction=0.12,
+        exploration_final_eps=0.1,
+    ),
+}
+
+
+# ----------------------------------------------------------------------------------------------
+# Functional core
+# ----------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class RiskParams:
+    """Effective α per phase: α where ``penalize`` applies, 0 elsewhere. Leaves, so they vmap."""
+
+    alpha_train: Array
+    alpha_test: Array
+
+
+def risk_params(alpha: float, penalize: str) -> RiskParams:
+    alpha = check_alpha(alpha)
+    check_penalize(penalize)
+    return RiskParams(
+        alpha_train=jnp.float32(alpha if penalize in ("train", "both") else 0.0),
+        alpha_test=jnp.float32(alpha if penalize in ("test", "both") else 0.0),
+    )
+
+
+@struct.dataclass
+class QRDQNState:
+    params: Any
+    target_params: Any
+    opt_state: Any
+    risk: RiskParams
+    key: Array
+    n_updates: Array
+
+
+def make_network(config: QRDQNConfig, n_actions: int) -> QuantileQNetwork:
+    return QuantileQNetwork(n_actions, config.n_quantiles, tuple(config.hidden), config.activation)
+
+
+def make_optimizer(config: QRDQNConfig) -> optax.GradientTransformation:
+    # sb3-contrib's defaults: Adam ε = 0.01 / batch_size, no gradient clipping.
+    adam_eps = config.adam_eps if config.adam_eps is not None else 0.01 / config.batch_size
+    adam = optax.adam(config.learning_rate, eps=adam_eps)
+    if config.max_grad_norm is None:
+        return adam
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
+
+
+def init(key: Array, obs_shape: tuple[int, ...], n_actions: int, config: QRDQNConfig,
+         alpha: float = 0.0, penalize: str = "both") -> QRDQNState:
+    """Fresh agent state: online and target networks equal, Adam moments zero."""
+    init_key, state_key = jax.random.split(key)
+    params = make_network(config, n_actions).init(init_key, jnp.zeros((1, *obs_shape), jnp.float32))
+    return QRDQNState(
+        params=params,
+        target_params=jax.tree.map(jnp.copy, params),  # distinct buffers, so the state can be donated
+        opt_state=make_optimizer(config).init(params),
+        risk=risk_params(alpha, penalize),
+        key=state_key,
+        n_updates=jnp.int32(0),
+    )
+
+
+def greedy_action(quantiles: Array, alpha: Array) -> Array:
+    """argmax_a ξ_α(θ(s, a)) for quantiles of shape (..., |A|, M)."""
+    return jnp.argmax(risk_adjusted_value(quantiles, alpha), axis=-1)
+
+
+def act(state: QRDQNState, obs: Array, key: Array, *, explore: bool, epsilon: Array | float = 0.0,
+        config: QRDQNConfig, n_actions: int) -> Array:
+    """Actions for a batch of observations.
+
+    ``explore=True``: the ε-greedy behaviour policy, greedy on ξ_α with the *train*-phase α.
+    ``explore=False``: the evaluation policy, greedy on ξ_α with the *test*-phase α.
+    """
+    quantiles = make_network(config, n_actions).apply(state.params, obs)
+    if not explore:
+        return greedy_action(quantiles, state.risk.alpha_test)
+    greedy = greedy_action(quantiles, state.risk.alpha_train)
+    explore_key, action_key = jax.random.split(key)
+    random_actions = jax.random.randint(action_key, greedy.shape, 0, n_actions)
+    use_random = jax.random.uniform(explore_key, greedy.shape) < epsilon
+    return jnp.where(use_random, random_actions, greedy)
+
+
+def td_target(target_params: Any, batch: Transition, alpha_train: Array, config: QRDQNConfig,
+              n_actions: int) -> Array:
+    """Target atoms r + γ (1 − terminated) θ̄(s', a*), a* = argmax_a ξ_α(θ̄(s', a)); shape (B, M).
+
+    ``truncated`` is deliberately not used: a time limit is not a terminal state, so the target
+    bootstraps through it.
+    """
+    next_quantiles = make_network(config, n_actions).apply(target_params, batch.next_obs)  # (B, A, M)
+    next_action = greedy_action(next_quantiles, alpha_train)
+    next_atoms = jnp.take_along_axis(next_quantiles, next_action[:, None, None], axis=1)[:, 0]
+    not_done = 1.0 - batch.terminated.astype(jnp.float32)
+    targets = batch.reward[:, None] + config.gamma * not_done[:, None] * next_atoms
+    return jax.lax.stop_gradient(targets)
+
+
+def loss_fn(params: Any, batch: Transition, targets: Array, config: QRDQNConfig, n_actions: int) -> tuple[Array, Array]:
+    quantiles = make_network(config, n_actions).apply(params, batch.obs)  # (B, A, M)
+    chosen = jnp.take_along_axis(quantiles, batch.action.astype(jnp.int32)[:, None, None], axis=1)[:, 0]
+    taus = quantile_fractions(config.n_quantiles)
+    loss = quantile_huber_loss(chosen, targets, taus, config.kappa, reduction="sum")
+    return loss, quantile_mean(chosen).mean()
+
+
+def gradient_step(state: QRDQNState, batch: Transition, targets: Array, config: QRDQNConfig,
+                  n_actions: int) -> tuple[QRDQNState, dict[str, Array]]:
+    """One Adam step on the quantile Huber loss against precomputed target atoms."""
+    (loss, mean_q), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, batch, targets, config, n_actions)
+    updates, opt_state = make_optimizer(config).update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    state = state.replace(params=params, opt_state=opt_state, n_updates=state.n_updates + 1)
+    return state, {"loss": loss, "mean_q": mean_q}
+
+
+def update(state: QRDQNState, batch: Transition, *, config: QRDQNConfig, n_actions: int
+           ) -> tuple[QRDQNState, dict[str, Array]]:
+    """One full QR-DQN update on ``batch``: target atoms from θ̄, then a gradient step on θ."""
+    targets = td_target(state.target_params, batch, state.risk.alpha_train, config, n_actions)
+    return gradient_step(state, batch, targets, config, n_actions)
+
+
+def update_target(state: QRDQNState, n_target_updates: Array, config: QRDQNConfig) -> QRDQNState:
+    """Apply ``n_target_updates`` Polyak steps θ̄ ← τ θ + (1 − τ) θ̄ at once.
+
+    The online network does not change between target updates that fall in the same collection
+    window, so k steps compose to one step with τ_k = 1 − (1 − τ)^k (k = 0 leaves θ̄ unchanged).
+    """
+    tau_k = 1.0 - (1.0 - config.tau) ** n_target_updates.astype(jnp.float32)
+    target = optax.incremental_update(state.params, state.target_params, tau_k)
+    return state.replace(target_params=target)
+
+
+def train_phase(state: QRDQNState, buffer: ReplayBuffer, n_target_updates: Array, *, n_updates: int,
+                config: QRDQNConfig, n_actions: int) -> tuple[QRDQNState, dict[str, Array]]:
+    """A training phase: pending target updates, then ``n_updates`` gradient steps.
+
+    The target network and the buffer are fixed for the whole phase, so all batches are drawn
+    and all target atoms computed up front in one large batched forward pass (exactly the same
+    numbers as computing them step by step, at a fraction of the cost); the gradient steps then
+    run in a ``lax.scan``.
+    """
+    state = update_target(state, n_target_updates, config)
+    key, sample_key = jax.random.split(state.key)
+    state = state.replace(key=key)
+    indices = replay_sample_indices(buffer, sample_key, (n_updates, config.batch_size))
+    batches = replay_gather(buffer, indices)  # leaves (n_updates, B, ...)
+    flat = jax.tree.map(lambda x: x.reshape(n_updates * config.batch_size, *x.shape[2:]), batches)
+    targets = td_target(state.target_params, flat, state.risk.alpha_train, config, n_actions)
+    targets = targets.reshape(n_updates, config.batch_size, -1)
+
+    def body(carry, xs):
+        batch, batch_targets = xs
+        return gradient_step(carry, batch, batch_targets, config, n_actions)
+
+    state, metrics = jax.lax.scan(body, state, (batches, targets))
+    return state, jax.tree.map(jnp.mean, metrics)
+
+
+def epsilon_schedule(step: int | Array, total_timesteps: int, config: QRDQNConfig):
+    """Linear ε from ``exploration_initial_eps`` to ``exploration_final_eps`` over the first
+    ``exploration_fraction`` of training, constant afterwards (SB3's schedule)."""
+    horizon = max(config.exploration_fraction * total_timesteps, 1.0)
+    progress = jnp.minimum(step / horizon, 1.0)
+    return config.exploration_initial_eps + progress * (config.exploration_final_eps - config.exploration_initial_eps)
+
+
+# ----------------------------------------------------------------------------------------------
+# User API
+# ----------------------------------------------------------------------------------------------
+
+
+class QRDQN(OffPolicyAgent):
+    """QR-DQN with the std penalty, in Stable-Baselines3's shape.
+
+    >>> model = QRDQN("CartPole-v1", alpha=1.0, penalize="both", seed=0, config="cartpole")
+    >>> model.learn(50_000)
+    >>> action = model.predict(obs, deterministic=True)
+
+    Args:
+      env: a Gymnasium env id or an env instance with a ``Discrete`` action space.
+      alpha: the penalty α ≥ 0 of ξ_α = mean − α·std.
+      penalize: where ξ_α replaces the mean: ``none``, ``train``, ``test`` or ``both`` (the paper's).
+      seed: seeds the network initialisation, exploration, replay sampling and env resets.
+      config: a name in :data:`CONFIGS`, a :class:`QRDQNConfig`, or None for the config named after
+        the env family (``acrobot`` for Acrobot, otherwise ``cartpole``).
+      **overrides: any :class:`QRDQNConfig` field, e.g. ``learning_rate=1e-3``.
+    """
+
+    algo = "qrdqn"
+    config_class = QRDQNConfig
+    named_configs = CONFIGS
+
+    @staticmethod
+    def default_config_name(env_id: str | None) -> str:
+        return "acrobot" if env_id and env_id.lower().startswith("acrobot") else "cartpole"
+
+    def _check_spaces(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+        if not isinstance(action_space, gym.spaces.Discrete):
+            raise InvalidInputError(
+                f"QR-DQN needs a discrete action space; {self.env_id or 'this env'} has {action_space} "
+                "(use --algo tqc or sac for continuous actions)"
+            )
+        if not isinstance(observation_space, gym.spaces.Box):
+            raise InvalidInputError(f"QR-DQN needs a Box observation space, got {observation_space}")
+
+    def _build(self) -> None:
+        config, n_actions = self.config, int(self.action_space.n)
+        self.n_actions = n_actions
+        self._act = jax.jit(
+            lambda state, obs, key, epsilon, explore: act(
+                state, obs, key, explore=explore, epsilon=epsilon, config=config, n_actions=n_actions),
+            static_argnames="explore",
+        )
+        self._train_phase = jax.jit(
+            lambda state, buffer, n_target: train_phase(
+                state, buffer, n_target, n_updates=config.updates_per_phase, config=config, n_actions=n_actions),
+            donate_argnums=0,
+        )
+
+    def _init_state(self, key: Array) -> QRDQNState:
+        return init(key, self.obs_shape, int(self.action_space.n), self.config, self.alpha, self.penalize)
+
+    def _action_spec(self) -> tuple[tuple[int, ...], Any]:
+        return (), jnp.int32
+
+    # -- hooks used by the shared off-policy host loop -------------------------------------------
+
+    def _exploration(self, step: int, total_timesteps: int) -> float:
+        return float(epsilon_schedule(step, total_timesteps, self.config))
+
+    def _uses_epsilon_greedy(self) -> bool:
+        return True
+
+    def _greedy_behaviour_action(self, obs: np.ndarray) -> np.ndarray:
+        # ε = 0: the greedy part of the behaviour policy, ranking actions by ξ_α with the train α.
+        return np.asarray(self._act(self.state, obs, self._dummy_key, np.float32(0.0), True))
+
+    def _random_action(self, rng: np.random.Generator, n_envs: int) -> np.ndarray:
+        return rng.integers(0, self.n_actions, size=n_envs)
+
+    def _policy_action(self, obs: np.ndarray) -> np.ndarray:
+        return np.asarray(self._act(self.state, obs, self._dummy_key, np.float32(0.0), False))
+
+    def _target_updates_in(self, start_step: int, end_step: int) -> int:
+        """Number of target-update events at env steps in (start_step, end_step]."""
+        k = self.config.target_update_interval
+        return end_step // k - start_step // k
+
+    def _run_train_phase(self, buffer: ReplayBuffer, start_step: int, end_step: int) -> dict[str, float]:
+        n_target = jnp.int32(self._target_updates_in(start_step, end_step))
+        self.state, metrics = self._train_phase(self.state, buffer, n_target)
+        return metrics
+
+    def quantiles(self, obs: np.ndarray) -> np.ndarray:
+        """The online network's return quantiles θ(s) ∈ R^{|A|×M} for a batch of observations."""
+        net = make_network(self.config, self.n_actions)
+        return np.asarray(net.apply(self.state.params, jnp.asarray(obs, jnp.float32)))
+
+
+__all__ = [
+    "CONFIGS", "QRDQN", "QRDQNConfig", "QRDQNState", "RiskParams", "act", "epsilon_schedule", "greedy_action",
+    "init", "loss_fn", "risk_params", "td_target", "train_phase", "update", "update_target",
+]

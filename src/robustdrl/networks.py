@@ -1,0 +1,126 @@
+"""Networks shared by the agents: MLP torso, quantile Q-network, quantile critic ensemble, and the
+tanh-squashed Gaussian actor. All are Flax linen modules; parameters are plain pytrees."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh, "elu": nn.elu, "gelu": nn.gelu}
+
+
+def activation_fn(name: str):
+    try:
+        return ACTIVATIONS[name]
+    except KeyError:
+        raise ValueError(f"unknown activation {name!r}; allowed: {sorted(ACTIVATIONS)}") from None
+
+
+class MLP(nn.Module):
+    """Dense layers with an activation after each hidden layer (none after the output)."""
+
+    hidden: Sequence[int]
+    out_dim: int | None = None
+    activation: str = "relu"
+    kernel_init: nn.initializers.Initializer = nn.initializers.lecun_normal()
+    out_kernel_init: nn.initializers.Initializer | None = None
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        act = activation_fn(self.activation)
+        for width in self.hidden:
+            x = act(nn.Dense(width, kernel_init=self.kernel_init)(x))
+        if self.out_dim is not None:
+            x = nn.Dense(self.out_dim, kernel_init=self.out_kernel_init or self.kernel_init)(x)
+        return x
+
+
+class QuantileQNetwork(nn.Module):
+    """θ(s) ∈ R^{|A|×M}: M return quantiles for every discrete action."""
+
+    n_actions: int
+    n_quantiles: int
+    hidden: Sequence[int] = (256, 256)
+    activation: str = "relu"
+
+    @nn.compact
+    def __call__(self, obs: Array) -> Array:
+        out = MLP(self.hidden, self.n_actions * self.n_quantiles, self.activation)(obs)
+        return out.reshape(*obs.shape[:-1], self.n_actions, self.n_quantiles)
+
+
+class QuantileCritic(nn.Module):
+    """One distributional critic θ_c(s, a) ∈ R^M."""
+
+    n_quantiles: int
+    hidden: Sequence[int] = (256, 256)
+    activation: str = "relu"
+
+    @nn.compact
+    def __call__(self, obs: Array, action: Array) -> Array:
+        return MLP(self.hidden, self.n_quantiles, self.activation)(jnp.concatenate([obs, action], -1))
+
+
+class CriticEnsemble(nn.Module):
+    """C independent critics evaluated in one vectorised call: output ``(..., C, M)``.
+
+    Parameters carry a leading axis of size C (``nn.vmap`` over the parameter collection), so
+    the C small matmuls become one batched matmul.
+    """
+
+    n_critics: int
+    n_quantiles: int
+    hidden: Sequence[int] = (256, 256)
+    activation: str = "relu"
+
+    @nn.compact
+    def __call__(self, obs: Array, action: Array) -> Array:
+        ensemble = nn.vmap(
+            QuantileCritic,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=None,
+            out_axes=-2,
+            axis_size=self.n_critics,
+        )
+        return ensemble(self.n_quantiles, self.hidden, self.activation)(obs, action)
+
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+
+class SquashedGaussianActor(nn.Module):
+    """π_φ(a|s) = tanh(N(μ(s), σ(s))), rescaled to the action box by the caller.
+
+    Returns the mean and log std of the pre-squash Gaussian; sampling and the log-probability
+    with the tanh Jacobian live in :func:`sample_squashed`.
+    """
+
+    action_dim: int
+    hidden: Sequence[int] = (256, 256)
+    activation: str = "relu"
+
+    @nn.compact
+    def __call__(self, obs: Array) -> tuple[Array, Array]:
+        h = MLP(self.hidden, None, self.activation)(obs)
+        mean = nn.Dense(self.action_dim)(h)
+        log_std = jnp.clip(nn.Dense(self.action_dim)(h), LOG_STD_MIN, LOG_STD_MAX)
+        return mean, log_std
+
+
+def sample_squashed(key: Array, mean: Array, log_std: Array) -> tuple[Array, Array]:
+    """Reparameterised sample a = tanh(μ + σ ε) in [−1, 1] and its log-probability.
+
+    log π(a|s) = log N(u; μ, σ) − Σ log(1 − tanh(u)²), with the Jacobian term written in the
+    numerically stable form 2 (log 2 − u − softplus(−2u)).
+    """
+    std = jnp.exp(log_std)
+    noise = jax.random.normal(key, mean.shape, mean.dtype)
+    pre_tanh = mean + std * noise
+    log_prob = (-0.5 * noise**2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi)).sum(-1)
+    log_prob -= (2.0 * (jnp.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))).sum(-1)
+    return jnp.tanh(pre_tanh), log_prob

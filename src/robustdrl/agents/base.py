@@ -16,7 +16,13 @@ import jax
 import numpy as np
 
 from robustdrl import runs
-from robustdrl.configs import check_alpha, check_penalize, config_to_dict, replace_config, resolve_named_config
+from robustdrl.configs import (
+    check_alpha,
+    check_penalize,
+    config_to_dict,
+    replace_config,
+    resolve_named_config,
+)
 from robustdrl.errors import InvalidInputError, RunFolderError
 from robustdrl.replay import ReplayBuffer, replay_add, replay_init, transitions_from_numpy
 

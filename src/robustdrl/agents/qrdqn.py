@@ -173,9 +173,9 @@ def make_optimizer(config: QRDQNConfig) -> optax.GradientTransformation:
     # sb3-contrib's defaults: Adam ε = 0.01 / batch_size, no gradient clipping.
     adam_eps = config.adam_eps if config.adam_eps is not None else 0.01 / config.batch_size
     adam = optax.adam(config.learning_rate, eps=adam_eps)
-    if config.max_grad_norm is None:
-        return adam
-    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
+    if config.max_grad_norm is not None:
+        adam = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
+    return adam
 
 
 def init(key: Array, obs_shape: tuple[int, ...], n_actions: int, config: QRDQNConfig,
@@ -232,7 +232,8 @@ def td_target(target_params: Any, batch: Transition, alpha_train: Array, config:
 
 def loss_fn(params: Any, batch: Transition, targets: Array, config: QRDQNConfig, n_actions: int) -> tuple[Array, Array]:
     quantiles = make_network(config, n_actions).apply(params, batch.obs)  # (B, A, M)
-    chosen = jnp.take_along_axis(quantiles, batch.action.astype(jnp.int32)[:, None, None], axis=1)[:, 0]
+    # A one-hot contraction instead of a gather: its gradient is a multiply, not a scatter (slow on CPU).
+    chosen = jnp.einsum("bam,ba->bm", quantiles, jax.nn.one_hot(batch.action, n_actions, dtype=quantiles.dtype))
     taus = quantile_fractions(config.n_quantiles)
     loss = quantile_huber_loss(chosen, targets, taus, config.kappa, reduction="sum")
     return loss, quantile_mean(chosen).mean()
@@ -342,11 +343,10 @@ class QRDQN(OffPolicyAgent):
     def _build(self) -> None:
         config, n_actions = self.config, int(self.action_space.n)
         self.n_actions = n_actions
-        self._act = jax.jit(
-            lambda state, obs, key, epsilon, explore: act(
-                state, obs, key, explore=explore, epsilon=epsilon, config=config, n_actions=n_actions),
-            static_argnames="explore",
-        )
+        net = make_network(config, n_actions)
+        # Host-side policy calls take only (params, α, obs): a small pytree keeps the per-step
+        # dispatch cost down (the full state with optimiser moments costs ~3x more to pass).
+        self._greedy = jax.jit(lambda params, alpha, obs: greedy_action(net.apply(params, obs), alpha))
         self._train_phase = jax.jit(
             lambda state, buffer, n_target: train_phase(
                 state, buffer, n_target, n_updates=config.updates_per_phase, config=config, n_actions=n_actions),
@@ -369,13 +369,13 @@ class QRDQN(OffPolicyAgent):
 
     def _greedy_behaviour_action(self, obs: np.ndarray) -> np.ndarray:
         # ε = 0: the greedy part of the behaviour policy, ranking actions by ξ_α with the train α.
-        return np.asarray(self._act(self.state, obs, self._dummy_key, np.float32(0.0), True))
+        return np.asarray(self._greedy(self.state.params, self.state.risk.alpha_train, obs))
 
     def _random_action(self, rng: np.random.Generator, n_envs: int) -> np.ndarray:
         return rng.integers(0, self.n_actions, size=n_envs)
 
     def _policy_action(self, obs: np.ndarray) -> np.ndarray:
-        return np.asarray(self._act(self.state, obs, self._dummy_key, np.float32(0.0), False))
+        return np.asarray(self._greedy(self.state.params, self.state.risk.alpha_test, obs))
 
     def _target_updates_in(self, start_step: int, end_step: int) -> int:
         """Number of target-update events at env steps in (start_step, end_step]."""

@@ -1,0 +1,216 @@
+"""The ``robustdrl`` command line.
+
+Bad input (unknown names, out-of-range values, missing or corrupted run folders) ends with a
+one-line ``error: ...`` on stderr and exit code 2, never a traceback, and leaves no partial output.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from robustdrl.errors import InvalidInputError
+
+app = typer.Typer(
+    name="robustdrl",
+    help="Robust RL through a distributional risk-averse objective (act on mean - alpha*std).",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+
+def fail(message: str) -> None:
+    raise InvalidInputError(message)
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``key=value`` pairs; values are parsed as JSON where possible (numbers, lists, null)."""
+    overrides: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            fail(f"--set expects key=value, got {item!r}")
+        key, raw = item.split("=", 1)
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        overrides[key.strip()] = value
+    return overrides
+
+
+def load_policy(run: str):
+    """A run folder (or a ``pretrained:`` name) as an agent."""
+    from robustdrl.agents.base import Agent
+
+    return Agent.load(run)
+
+
+@app.command()
+def train(
+    algo: Annotated[str, typer.Option(help="Algorithm: qrdqn (and the others registered in robustdrl.ALGOS).")] = "qrdqn",
+    env: Annotated[str, typer.Option(help="Gymnasium env id, e.g. CartPole-v1.")] = "CartPole-v1",
+    alpha: Annotated[float, typer.Option(help="Penalty alpha >= 0 of mean - alpha*std.")] = 0.0,
+    penalize: Annotated[str, typer.Option(help="Where the penalty applies: none, train, test, both.")] = "both",
+    config: Annotated[str | None, typer.Option(help="Named config (default: the one named after the env).")] = None,
+    steps: Annotated[int, typer.Option(help="Env steps to train for (> 0).")] = 50_000,
+    seed: Annotated[int, typer.Option(help="Random seed (>= 0).")] = 0,
+    out: Annotated[Path, typer.Option(help="Run folder to write.")] = Path("runs/run"),
+    overwrite: Annotated[bool, typer.Option(help="Replace a run already in --out.")] = False,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config field: key=value (repeatable).")] = None,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    checkpoint_every: Annotated[int, typer.Option(help="Save the run folder every N steps (0: only at the end).")] = 0,
+) -> None:
+    """Train an agent and write its run folder (config.json, model.safetensors, metrics.csv, tb/)."""
+    from robustdrl import runs
+    from robustdrl.agents.base import agent_class
+
+    if steps <= 0:
+        fail(f"--steps must be > 0, got {steps}")
+    if seed < 0:
+        fail(f"--seed must be >= 0, got {seed}")
+    if checkpoint_every < 0:
+        fail(f"--checkpoint-every must be >= 0, got {checkpoint_every}")
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out} exists and is not a folder")
+    if runs.is_run_folder(out) and not overwrite:
+        fail(f"--out {out} already holds a run; pass --overwrite to replace it")
+    agent_cls = agent_class(algo)
+    # Building the agent validates env id, action space, config name, overrides, alpha and penalize
+    # before anything is written.
+    agent = agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **parse_overrides(set_ or []))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.training-"))
+    try:
+        started = time.perf_counter()
+        agent.learn(steps, progress_bar=progress, log_dir=staging, checkpoint_every=checkpoint_every or None)
+        elapsed = time.perf_counter() - started
+        agent.save(staging)
+        # Swap the finished run into place: --out holds either the complete new run or the old one.
+        if out.exists():
+            trash = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old-"))
+            out.rename(trash / "run")
+            staging.rename(out)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            staging.rename(out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    recent = [row["episode_return"] for row in agent.metrics[-10:]]
+    mean_recent = sum(recent) / len(recent) if recent else float("nan")
+    typer.echo(
+        f"trained {algo} on {env} for {steps} steps in {elapsed:.1f} s ({steps / elapsed:.0f} steps/s); "
+        f"{len(agent.metrics)} episodes, last-10 mean return {mean_recent:.1f}; run folder {out}"
+    )
+
+
+@app.command()
+def evaluate(
+    run: Annotated[str, typer.Argument(help="Run folder.")],
+    episodes: Annotated[int, typer.Option(help="Episodes per value (>= 1).")] = 20,
+    seed: Annotated[int, typer.Option(help="Seed of the first episode; episode i uses seed + i.")] = 0,
+    json_: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    param: Annotated[str | None, typer.Option(help="Physics parameter to perturb, e.g. pole_length.")] = None,
+    values: Annotated[str | None, typer.Option(help="start:stop:count (inclusive linspace) or a comma list.")] = None,
+    out: Annotated[Path | None, typer.Option(help="CSV file for the tidy per-episode table (with --param).")] = None,
+) -> None:
+    """Evaluate a run at nominal physics, or over a grid of perturbed physics with --param."""
+    if episodes < 1:
+        fail(f"--episodes must be >= 1, got {episodes}")
+    if seed < 0:
+        fail(f"--seed must be >= 0, got {seed}")
+    if param is None:
+        if values is not None or out is not None:
+            fail("--values and --out need --param")
+        agent = load_policy(run)
+        result = agent.evaluate(episodes=episodes, seed=seed)
+        if json_:
+            typer.echo(json.dumps(result))
+        else:
+            typer.echo(f"{result['env']} {result.get('algo', '')} alpha={result.get('alpha')}: "
+                       f"mean return {result['mean']:.2f} +- {result['std']:.2f} over {episodes} episodes")
+        return
+    from robustdrl.evaluation import evaluate_robustness, parse_values, summarize
+    from robustdrl.runs import atomic_write_text
+
+    if values is None:
+        fail("--param needs --values (start:stop:count or a comma list)")
+    grid = parse_values(values)
+    agent = load_policy(run)
+    if agent.env_id is None:
+        fail(f"{run} does not record an env id")
+    table = evaluate_robustness(agent, agent.env_id, param, grid, episodes=episodes, seed=seed)
+    target = out if out is not None else Path(run) / "evaluation" / f"{param}.csv"
+    atomic_write_text(target, table.to_csv(index=False))
+    summary = summarize(table)
+    if json_:
+        typer.echo(summary.to_json(orient="records"))
+    else:
+        typer.echo(summary.to_string(index=False))
+        typer.echo(f"wrote {len(table)} rows to {target}")
+
+
+@app.command()
+def params(env_id: Annotated[str, typer.Argument(help="Env id, e.g. CartPole-v1.")]) -> None:
+    """List an env's perturbable physics parameters: name, default, valid range, unit."""
+    from robustdrl.envs import param_specs
+
+    specs = param_specs(env_id)
+    width = max(len(s.name) for s in specs)
+    typer.echo(f"{'parameter':<{width}}  {'default':>9}  {'range':<22}  description")
+    for s in specs:
+        typer.echo(f"{s.name:<{width}}  {s.default:>9g}  {f'[{s.low:g}, {s.high:g}]':<22}  {s.description}")
+
+
+@app.command()
+def plot(
+    results: Annotated[list[Path], typer.Argument(help="Tidy results CSV file(s) from evaluate --param.")],
+    out: Annotated[Path, typer.Option(help="Figure file (.png or .pdf).")] = Path("robustness.png"),
+    normalize: Annotated[bool, typer.Option(help="Divide each curve by its maximum (the paper's normalised figures).")] = False,
+) -> None:
+    """Mean return against the perturbed parameter, one line per (algo, alpha, penalize)."""
+    from robustdrl.plots import plot_robustness, read_results
+
+    table = read_results(results)
+    plot_robustness(table, out, normalize=normalize)
+    typer.echo(f"wrote {out}")
+
+
+def run(argv: list[str] | None = None) -> int:
+    """Run the command line and return its exit code: 2 with a one-line error for bad input."""
+    try:
+        app(args=argv, standalone_mode=False, prog_name="robustdrl")
+    except InvalidInputError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        return 2
+    except typer.Exit as exc:
+        return exc.exit_code
+    except typer.Abort:
+        typer.echo("aborted", err=True)
+        return 130
+    except typer.TyperException as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError" and getattr(exc, "ctx", None) is not None:
+            typer.echo(exc.ctx.get_help())
+            return 0
+        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+        typer.echo(f"error: {' '.join(str(message).split())}", err=True)
+        return int(getattr(exc, "exit_code", 2))
+    return 0
+
+
+def main() -> None:
+    """Console entry point."""
+    sys.exit(run())
+
+
+if __name__ == "__main__":
+    main()

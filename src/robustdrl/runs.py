@@ -106,7 +106,7 @@ def flatten_pytree(tree: Any) -> dict[str, np.ndarray]:
     flat = {}
     for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
         array = np.asarray(jax.device_get(leaf))
-        flat[_path_key(path)] = np.ascontiguousarray(array)
+        flat[_path_key(path)] = np.array(array, order="C", copy=True)  # keeps 0-d scalars 0-d
     return flat
 
 

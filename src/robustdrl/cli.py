@@ -139,23 +139,33 @@ def evaluate(
             typer.echo(f"{result['env']} {result.get('algo', '')} alpha={result.get('alpha')}: "
                        f"mean return {result['mean']:.2f} +- {result['std']:.2f} over {episodes} episodes")
         return
-    from robustdrl.evaluation import evaluate_robustness, parse_values, summarize
+    from robustdrl.evaluation import evaluate_robustness, parse_values, summarize, summarize_curves
     from robustdrl.runs import atomic_write_text
 
     if values is None:
-        fail("--param needs --values (start:stop:count or a comma list)")
+        fail("--param needs --values (start:stop:count, e.g. 0.5:2.0:16, or a comma list)")
+    if out is not None and out.is_dir():
+        fail(f"--out {out} is a folder; give a CSV file name")
     grid = parse_values(values)
     agent = load_policy(run)
     if agent.env_id is None:
         fail(f"{run} does not record an env id")
+    # Every name and value is checked before an episode runs; the table is written only when complete.
     table = evaluate_robustness(agent, agent.env_id, param, grid, episodes=episodes, seed=seed)
     target = out if out is not None else Path(run) / "evaluation" / f"{param}.csv"
     atomic_write_text(target, table.to_csv(index=False))
     summary = summarize(table)
+    curves = summarize_curves(table)
     if json_:
-        typer.echo(summary.to_json(orient="records"))
+        typer.echo(json.dumps({"values": json.loads(summary.to_json(orient="records")),
+                               "curves": json.loads(curves.to_json(orient="records")), "out": str(target)}))
     else:
-        typer.echo(summary.to_string(index=False))
+        columns = ["value", "episodes", "mean", "std", "ci_low", "ci_high", "iqm", "normalized_mean"]
+        typer.echo(f"{agent.env_id} {agent.algo} alpha={agent.alpha:g} penalize={agent.penalize}: return against {param}")
+        typer.echo(summary[columns].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+        curve = curves.iloc[0]
+        typer.echo(f"worst mean {curve['worst_mean']:.2f} at {param}={curve['worst_value']:g}; "
+                   f"mean over the grid {curve['mean_over_grid']:.2f}")
         typer.echo(f"wrote {len(table)} rows to {target}")
 
 
@@ -165,10 +175,13 @@ def params(env_id: Annotated[str, typer.Argument(help="Env id, e.g. CartPole-v1.
     from robustdrl.envs import param_specs
 
     specs = param_specs(env_id)
-    width = max(len(s.name) for s in specs)
-    typer.echo(f"{'parameter':<{width}}  {'default':>9}  {'range':<22}  description")
-    for s in specs:
-        typer.echo(f"{s.name:<{width}}  {s.default:>9g}  {f'[{s.low:g}, {s.high:g}]':<22}  {s.description}")
+    width = max(len("parameter"), *(len(s.name) for s in specs))
+    ranges = [f"[{s.low:g}, {s.high:g}]" for s in specs]
+    range_width = max(len("range"), *(len(r) for r in ranges))
+    unit_width = max(len("unit"), *(len(s.unit) for s in specs))
+    typer.echo(f"{'parameter':<{width}}  {'default':>7}  {'range':<{range_width}}  {'unit':<{unit_width}}  description")
+    for spec, valid in zip(specs, ranges, strict=True):
+        typer.echo(f"{spec.name:<{width}}  {spec.default:>7g}  {valid:<{range_width}}  {spec.unit:<{unit_width}}  {spec.description}")
 
 
 @app.command()
@@ -177,12 +190,14 @@ def plot(
     out: Annotated[Path, typer.Option(help="Figure file (.png or .pdf).")] = Path("robustness.png"),
     normalize: Annotated[bool, typer.Option(help="Divide each curve by its maximum (the paper's normalised figures).")] = False,
 ) -> None:
-    """Mean return against the perturbed parameter, one line per (algo, alpha, penalize)."""
-    from robustdrl.plots import plot_robustness, read_results
+    """Mean return against the perturbed parameter, one line per (algo, alpha, penalize), shaded 95% CI."""
+    from robustdrl.plots import FIGURE_FORMATS, plot_robustness, read_results
 
+    if out.suffix.lower() not in FIGURE_FORMATS:
+        fail(f"--out {out} must end in .png or .pdf")
     table = read_results(results)
     plot_robustness(table, out, normalize=normalize)
-    typer.echo(f"wrote {out}")
+    typer.echo(f"wrote {out} from {len(table)} episodes in {len(results)} file(s)")
 
 
 def run(argv: list[str] | None = None) -> int:

@@ -1,0 +1,263 @@
+"""Parameter spaces of the perturbable environment families (DESIGN.md §3), as pure data.
+
+This module imports neither Gymnasium nor MuJoCo on purpose: the Gymnasium wrappers
+(:mod:`robustdrl.envs`) and a JAX-native version of the same environments (gymnax) must share one
+definition of every parameter's name, physical unit, nominal value and valid range, so that a grid
+evaluated on one is the same grid on the other.
+
+A family maps its user-facing parameters (physical units, e.g. CartPole's *full* pole length) to the
+attributes the simulator reads (:meth:`ParamFamily.physics`), recomputing derived quantities there
+(CartPole's ``total_mass`` and ``polemass_length``) so no adapter can forget them. The attribute names
+are Gymnasium's; gymnax uses the same names for CartPole and Pendulum and their lower-case form for
+Acrobot.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from robustdrl.errors import InvalidInputError
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One perturbable physics parameter.
+
+    ``low`` and ``high`` bound the valid values (inclusive); ``positive`` marks masses and lengths,
+    which must be strictly positive whatever the bounds say (a zero mass or length is not a physical
+    system, and the equations divide by them).
+    """
+
+    name: str
+    default: float
+    low: float
+    high: float
+    unit: str
+    description: str
+    positive: bool = False
+
+    def check(self, value: Any, env_id: str = "") -> float:
+        """``value`` as a float, or :class:`InvalidInputError` saying what is wrong and what is allowed."""
+        where = f" for {env_id}" if env_id else ""
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise InvalidInputError(f"{self.name}{where} must be a number, got {value!r}")
+        number = float(value)
+        if not math.isfinite(number):
+            raise InvalidInputError(f"{self.name}{where} must be a finite number, got {number}")
+        if self.positive and number <= 0:
+            kind = "mass" if "mass" in self.name else "length" if "length" in self.name else "quantity"
+            raise InvalidInputError(
+                f"{self.name}{where} is a {kind} and must be > 0, got {number:g} (valid range {self.range_text()})"
+            )
+        if not self.low <= number <= self.high:
+            raise InvalidInputError(
+                f"{self.name}={number:g}{where} is outside its valid range {self.range_text()}"
+            )
+        return number
+
+    def range_text(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        return f"[{self.low:g}, {self.high:g}]{unit}"
+
+
+@dataclass(frozen=True)
+class ParamFamily:
+    """The parameter space of one environment family.
+
+    ``refused`` names parameters a user may reasonably try but that we reject, with the reason
+    (Acrobot's ``link_length_2`` has no effect on its dynamics; CartPole's Gymnasium ``length`` is
+    half the pole). ``physics`` maps a full set of parameter values to simulator attributes, derived
+    quantities included.
+    """
+
+    name: str
+    specs: tuple[ParamSpec, ...]
+    physics: Callable[[Mapping[str, float]], dict[str, float]] | None = None
+    refused: Mapping[str, str] = field(default_factory=dict)
+
+    @property
+    def names(self) -> list[str]:
+        return [spec.name for spec in self.specs]
+
+    def spec(self, name: str) -> ParamSpec | None:
+        for spec in self.specs:
+            if spec.name == name:
+                return spec
+        return None
+
+    def defaults(self) -> dict[str, float]:
+        return {spec.name: spec.default for spec in self.specs}
+
+    def valid_text(self) -> str:
+        return ", ".join(f"{spec.name} {spec.range_text()}" for spec in self.specs)
+
+    def validate(self, values: Mapping[str, Any], env_id: str = "") -> dict[str, float]:
+        """Checked floats for ``values``; every name and value is checked before anything is returned."""
+        label = env_id or self.name
+        if not self.specs:
+            if values:
+                raise InvalidInputError(
+                    f"{label} has no perturbable parameters (got {', '.join(sorted(values))}); "
+                    f"perturbable envs: {PERTURBABLE_ENVS_TEXT}"
+                )
+            return {}
+        checked: dict[str, float] = {}
+        for name, value in values.items():
+            spec = self.spec(name)
+            if spec is None:
+                reason = self.refused.get(name)
+                if reason is not None:
+                    raise InvalidInputError(f"{name} cannot be perturbed on {label}: {reason}; valid: {self.valid_text()}")
+                raise InvalidInputError(f"unknown parameter {name!r} for {label}; valid: {self.valid_text()}")
+            checked[name] = spec.check(value, label)
+        return checked
+
+
+# ----------------------------------------------------------------------------------------------
+# Classic control
+# ----------------------------------------------------------------------------------------------
+
+
+def cartpole_physics(values: Mapping[str, float]) -> dict[str, float]:
+    """CartPole attributes: Gymnasium's ``length`` is *half* the pole, and the two derived masses
+    must follow any change of pole length or masses (they are cached, not recomputed per step)."""
+    half_length = values["pole_length"] / 2.0
+    return {
+        "length": half_length,
+        "masspole": values["pole_mass"],
+        "masscart": values["cart_mass"],
+        "total_mass": values["pole_mass"] + values["cart_mass"],
+        "polemass_length": values["pole_mass"] * half_length,
+        "gravity": values["gravity"],
+        "force_mag": values["force_mag"],
+    }
+
+
+CARTPOLE = ParamFamily(
+    name="CartPole",
+    specs=(
+        ParamSpec("pole_length", 1.0, 0.05, 10.0, "m", "full length of the pole (Gymnasium's length is half of it)", positive=True),
+        ParamSpec("pole_mass", 0.1, 0.001, 10.0, "kg", "mass of the pole", positive=True),
+        ParamSpec("cart_mass", 1.0, 0.01, 100.0, "kg", "mass of the cart", positive=True),
+        ParamSpec("gravity", 9.8, 0.0, 100.0, "m/s^2", "gravitational acceleration"),
+        ParamSpec("force_mag", 10.0, 0.0, 100.0, "N", "magnitude of the force each action applies to the cart"),
+    ),
+    physics=cartpole_physics,
+    refused={
+        "length": "Gymnasium's length is half the pole; use pole_length, the full length in m",
+        "masspole": "use pole_mass", "masscart": "use cart_mass",
+        "total_mass": "it is derived from pole_mass and cart_mass",
+        "polemass_length": "it is derived from pole_mass and pole_length",
+    },
+)
+
+
+def acrobot_physics(values: Mapping[str, float]) -> dict[str, float]:
+    """Acrobot attributes (class constants in Gymnasium, set per instance so other envs keep theirs)."""
+    return {
+        "LINK_LENGTH_1": values["link_length_1"],
+        "LINK_MASS_1": values["link_mass_1"],
+        "LINK_MASS_2": values["link_mass_2"],
+    }
+
+
+ACROBOT_LINK_LENGTH_2_REASON = (
+    "it has no effect on Acrobot's dynamics (its equations of motion use only link 1's length, "
+    "link 2's centre of mass is fixed at 0.5 m and the goal height assumes unit links)"
+)
+
+ACROBOT = ParamFamily(
+    name="Acrobot",
+    specs=(
+        ParamSpec("link_length_1", 1.0, 0.05, 10.0, "m", "length of the first (upper) link", positive=True),
+        ParamSpec("link_mass_1", 1.0, 0.01, 100.0, "kg", "mass of the first link", positive=True),
+        ParamSpec("link_mass_2", 1.0, 0.01, 100.0, "kg", "mass of the second link", positive=True),
+    ),
+    physics=acrobot_physics,
+    refused={"link_length_2": ACROBOT_LINK_LENGTH_2_REASON},
+)
+
+
+def pendulum_physics(values: Mapping[str, float]) -> dict[str, float]:
+    return {"m": values["mass"], "l": values["length"], "g": values["gravity"]}
+
+
+PENDULUM = ParamFamily(
+    name="Pendulum",
+    specs=(
+        ParamSpec("mass", 1.0, 0.01, 100.0, "kg", "mass of the pendulum", positive=True),
+        ParamSpec("length", 1.0, 0.05, 10.0, "m", "length of the pendulum", positive=True),
+        ParamSpec("gravity", 10.0, 0.0, 100.0, "m/s^2", "gravitational acceleration"),
+    ),
+    physics=pendulum_physics,
+    refused={"m": "use mass", "l": "use length", "g": "use gravity"},
+)
+
+CLASSIC_FAMILIES: dict[str, ParamFamily] = {f.name: f for f in (CARTPOLE, ACROBOT, PENDULUM)}
+
+
+# ----------------------------------------------------------------------------------------------
+# MuJoCo
+# ----------------------------------------------------------------------------------------------
+
+MASS_SCALE_RANGE = (0.01, 100.0)
+
+MUJOCO_GLOBAL_SPECS = (
+    ParamSpec("mass_scale", 1.0, *MASS_SCALE_RANGE, "x nominal",
+              "every body's mass times this factor (the paper's relative mass)", positive=True),
+    ParamSpec("friction_scale", 1.0, 0.0, 100.0, "x nominal",
+              "every geom's friction coefficients (sliding, torsional, rolling) times this factor"),
+)
+
+def body_mass_scale_name(body_name: str) -> str:
+    return f"{body_name}_mass_scale"
+
+
+def mujoco_family(body_names: Iterable[str]) -> ParamFamily:
+    """The MuJoCo family for a model's bodies: the global scales, then one mass scale per named body.
+
+    Unnamed bodies (Ant's feet) and the world body (massless) get no parameter of their own; they
+    still follow ``mass_scale``.
+    """
+    body_specs = tuple(
+        ParamSpec(body_mass_scale_name(name), 1.0, *MASS_SCALE_RANGE, "x nominal",
+                  f"mass of body {name!r} times this factor (on top of mass_scale)", positive=True)
+        for name in body_names
+    )
+    return ParamFamily(name="MuJoCo", specs=MUJOCO_GLOBAL_SPECS + body_specs)
+
+
+NO_PARAMS = ParamFamily(name="none", specs=())
+
+PERTURBABLE_ENVS_TEXT = "CartPole-v1, Acrobot-v1, Pendulum-v1 and every MuJoCo env (Hopper-v5, Walker2d-v5, HalfCheetah-v5, ...)"
+
+
+def base_env_name(env_id: str) -> str:
+    """``"gymnasium/CartPole-v1"`` -> ``"CartPole"``: the family key of a registered id."""
+    name = env_id.rsplit("/", 1)[-1]
+    head, sep, version = name.rpartition("-v")
+    return head if sep and version.isdigit() else name
+
+
+def nominal_value(env_id: str, param: str) -> float | None:
+    """The nominal (training) value of ``param`` for ``env_id`` without building the env, or None.
+
+    Used by plots to place the training-value star; MuJoCo scales are 1 by definition.
+    """
+    family = CLASSIC_FAMILIES.get(base_env_name(str(env_id)))
+    if family is not None:
+        spec = family.spec(param)
+        return spec.default if spec is not None else None
+    if param.endswith("_scale"):
+        return 1.0
+    return None
+
+
+__all__ = [
+    "ACROBOT", "CARTPOLE", "CLASSIC_FAMILIES", "MUJOCO_GLOBAL_SPECS", "NO_PARAMS", "PENDULUM",
+    "ParamFamily", "ParamSpec", "base_env_name", "body_mass_scale_name", "mujoco_family", "nominal_value",
+]

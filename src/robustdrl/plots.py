@@ -1,0 +1,156 @@
+"""Figures: the paper's robustness plot (mean return against the perturbed parameter).
+
+Drawn with matplotlib's object API on an Agg canvas, never ``pyplot``: no global figure state and no
+change to the user's backend, so plotting works the same in a script, a notebook or a headless job.
+Figures are written atomically (rendered in memory, written to a temporary file in the target folder,
+renamed into place), so a failed plot never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from robustdrl.errors import InvalidInputError
+from robustdrl.evaluation import summarize
+
+REQUIRED_COLUMNS = ["env", "algo", "alpha", "penalize", "param", "value", "return"]
+FIGURE_FORMATS = {".png": "png", ".pdf": "pdf"}
+
+
+def read_results(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> pd.DataFrame:
+    """Concatenate tidy result CSVs (from ``evaluate --param``), checking each has the needed columns.
+
+    Adds a ``source`` column (the file) so curves of policies without run metadata can be told apart.
+    """
+    if isinstance(paths, str | os.PathLike):
+        paths = [paths]
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise InvalidInputError("no results files given")
+    tables = []
+    for path in paths:
+        if not path.is_file():
+            raise InvalidInputError(f"results file {path} does not exist" if not path.exists() else f"results file {path} is not a file")
+        try:
+            table = pd.read_csv(path)
+        except pd.errors.EmptyDataError:
+            raise InvalidInputError(f"results file {path} is empty") from None
+        except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+            first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise InvalidInputError(f"results file {path} is not a CSV table ({first_line})") from None
+        missing = [c for c in REQUIRED_COLUMNS if c not in table.columns]
+        if missing:
+            raise InvalidInputError(
+                f"results file {path} lacks column(s) {', '.join(missing)}; needs {', '.join(REQUIRED_COLUMNS)}"
+            )
+        if table.empty:
+            raise InvalidInputError(f"results file {path} has no rows")
+        for column in ("value", "return", "alpha"):
+            numbers = pd.to_numeric(table[column], errors="coerce")
+            bad = numbers.isna() & table[column].notna()
+            if column != "alpha":
+                bad |= numbers.isna()
+            if bad.any():
+                row = int(np.flatnonzero(bad.to_numpy())[0])
+                raise InvalidInputError(f"results file {path}: column {column} holds a non-number {table[column].iloc[row]!r} (row {row + 2})")
+            table[column] = numbers.astype(np.float64)
+        table["source"] = str(path)
+        tables.append(table)
+    return pd.concat(tables, ignore_index=True)
+
+
+def _curve_label(algo: object, alpha: float, penalize: object) -> str:
+    label = str(algo)
+    if isinstance(alpha, float) and not math.isnan(alpha):
+        label += f" α={alpha:g}"
+        if isinstance(penalize, str) and penalize not in ("both", "") and alpha > 0:
+            label += f" (penalize {penalize})"
+    return label
+
+
+def _with_curve_names(table: pd.DataFrame) -> pd.DataFrame:
+    """Name each curve: the run's algo, or for policies that are not runs the file they came from."""
+    table = table.copy()
+    algo = table["algo"].astype(object)
+    missing = algo.isna() | (algo.astype(str).str.len() == 0)
+    if "source" in table.columns:
+        fallback = table["source"].map(lambda s: Path(str(s)).stem)
+    else:
+        fallback = pd.Series("policy", index=table.index)
+    table["algo"] = algo.where(~missing, fallback).astype(str)
+    return table
+
+
+def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool = False,
+                    nominal: float | None = None) -> Path:
+    """Mean return against the parameter value, one line per (algo, α, penalize), shaded 95 % CI.
+
+    One panel per (env, param). The training value (``nominal``, by default the parameter's nominal
+    value from :mod:`robustdrl.envs.params`) is marked with a black star on each curve, as in the
+    paper's figures. ``normalize`` divides each curve (and its CI) by its largest mean in absolute
+    value. The format (PNG or PDF) follows ``out``'s extension.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from robustdrl.envs.params import nominal_value
+    from robustdrl.runs import atomic_write_bytes
+
+    out = Path(out)
+    fmt = FIGURE_FORMATS.get(out.suffix.lower())
+    if fmt is None:
+        raise InvalidInputError(f"figure file {out} must end in .png or .pdf, got {out.suffix or 'no extension'!r}")
+    if out.is_dir():
+        raise InvalidInputError(f"figure file {out} is a folder")
+    missing = [c for c in REQUIRED_COLUMNS if c not in table.columns]
+    if missing:
+        raise InvalidInputError(f"results lack column(s) {', '.join(missing)}; needs {', '.join(REQUIRED_COLUMNS)}")
+    if table.empty:
+        raise InvalidInputError("results have no rows")
+
+    summary = summarize(_with_curve_names(table))
+    panels = sorted(summary.groupby(["env", "param"], sort=True).groups)
+    ncols = min(3, len(panels))
+    nrows = math.ceil(len(panels) / ncols)
+    fig = Figure(figsize=(5.0 * ncols, 3.8 * nrows), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax in axes[len(panels):]:
+        ax.set_visible(False)
+    for ax, (env, param) in zip(axes, panels, strict=False):
+        panel = summary[(summary["env"] == env) & (summary["param"] == param)]
+        star_x = nominal if nominal is not None else nominal_value(str(env), str(param))
+        starred = False
+        for (algo, alpha, penalize), curve in panel.groupby(["algo", "alpha", "penalize"], dropna=False, sort=True):
+            curve = curve.sort_values("value")
+            x = curve["value"].to_numpy(np.float64)
+            y, low, high = (curve[c].to_numpy(np.float64) for c in ("mean", "ci_low", "ci_high"))
+            if normalize:
+                scale = np.abs(y).max()
+                scale = scale if scale > 0 else np.nan
+                y, low, high = y / scale, low / scale, high / scale
+            (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, label=_curve_label(algo, alpha, penalize))
+            ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+            if star_x is not None and x.min() <= star_x <= x.max():
+                ax.plot([star_x], [np.interp(star_x, x, y)], marker="*", markersize=14, color="black",
+                        linestyle="none", zorder=5, label=None if starred else "training value")
+                starred = True
+        ax.set_title(str(env))
+        ax.set_xlabel(str(param))
+        ax.set_ylabel("normalized mean return" if normalize else "mean return")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=fmt, dpi=150)
+    atomic_write_bytes(out, buffer.getvalue())
+    return out
+
+
+__all__ = ["plot_robustness", "read_results"]

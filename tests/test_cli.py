@@ -1,0 +1,119 @@
+import json
+import os
+
+import pytest
+
+from robustdrl.cli import run
+
+TINY = ["--set", "hidden=[16]", "--set", "learning_starts=50", "--set", "train_freq=50", "--set", "gradient_steps=5"]
+
+
+def train_args(out, *extra):
+    return ["train", "--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "200", "--seed", "0",
+            "--out", str(out), "--no-progress", *TINY, *extra]
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "cp"
+    assert run(train_args(out, "--alpha", "1")) == 0
+    return out
+
+
+def one_line_error(capsys):
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err and "Traceback" not in err, err
+    return err
+
+
+def test_train_writes_a_complete_run_folder(trained_run):
+    names = set(os.listdir(trained_run))
+    assert {"config.json", "model.safetensors", "metrics.csv", "tb"} <= names
+    config = json.loads((trained_run / "config.json").read_text())
+    assert config["algo"] == "qrdqn" and config["alpha"] == 1.0 and config["penalize"] == "both"
+    assert config["config"]["hidden"] == [16] and config["num_timesteps"] == 200
+    assert "jax" in config["versions"] and "gymnasium" in config["versions"]
+    header = (trained_run / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"step", "episode_return", "loss", "exploration"} <= set(header)
+    assert not [p for p in os.listdir(trained_run.parent) if p.startswith(".")]  # no staging leftovers
+
+
+def test_evaluate_json(trained_run, capsys):
+    capsys.readouterr()
+    assert run(["evaluate", str(trained_run), "--episodes", "3", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["episodes"] == 3 and len(result["returns"]) == 3
+    assert result["mean"] == pytest.approx(sum(result["returns"]) / 3)
+    assert {"mean", "std", "episodes"} <= set(result)
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--env", "NoSuchEnv-v0"], "unknown env id"),
+        (["--algo", "dqn"], "unknown algo"),
+        (["--env", "Pendulum-v1"], "discrete"),
+        (["--alpha", "-1"], "alpha"),
+        (["--alpha", "nan"], "alpha"),
+        (["--penalize", "sometimes"], "penalize"),
+        (["--config", "atari"], "unknown config"),
+        (["--steps", "0"], "--steps"),
+        (["--steps", "-5"], "--steps"),
+        (["--set", "gamma=2"], "gamma"),
+        (["--set", "no_such_field=1"], "unknown QRDQNConfig field"),
+    ],
+)
+def test_train_bad_input(tmp_path, capsys, args, needle):
+    out = tmp_path / "run"
+    base = ["train", "--out", str(out), "--no-progress", "--steps", "100"]
+    assert run(base + args) == 2
+    assert needle in one_line_error(capsys)
+    assert not out.exists() and os.listdir(tmp_path) == []
+
+
+def test_refuses_to_overwrite_a_run_unless_asked(trained_run, tmp_path, capsys):
+    before = (trained_run / "model.safetensors").read_bytes()
+    assert run(train_args(trained_run)) == 2
+    assert "already holds a run" in one_line_error(capsys)
+    assert (trained_run / "model.safetensors").read_bytes() == before
+    copy = tmp_path / "copy"
+    assert run(train_args(copy)) == 0
+    assert run(train_args(copy, "--overwrite", "--seed", "1")) == 0
+    assert json.loads((copy / "config.json").read_text())["seed"] == 1
+
+
+def test_evaluate_bad_runs(trained_run, tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert run(["evaluate", str(empty)]) == 2
+    assert "holds no run" in one_line_error(capsys)
+    assert run(["evaluate", str(tmp_path / "missing")]) == 2
+    assert "does not exist" in one_line_error(capsys)
+    assert run(["evaluate", str(trained_run), "--episodes", "0"]) == 2
+    one_line_error(capsys)
+
+    import shutil
+
+    truncated = tmp_path / "truncated"
+    shutil.copytree(trained_run, truncated)
+    weights = (truncated / "model.safetensors").read_bytes()
+    (truncated / "model.safetensors").write_bytes(weights[: len(weights) // 2])
+    assert run(["evaluate", str(truncated)]) == 2
+    assert "truncated or corrupted" in one_line_error(capsys)
+
+    corrupted = tmp_path / "corrupted"
+    shutil.copytree(trained_run, corrupted)
+    (corrupted / "model.safetensors").write_bytes(b"\x00" * 16 + weights[16:])
+    assert run(["evaluate", str(corrupted)]) == 2
+    one_line_error(capsys)
+
+    bad_config = tmp_path / "badconfig"
+    shutil.copytree(trained_run, bad_config)
+    (bad_config / "config.json").write_text("{not json")
+    assert run(["evaluate", str(bad_config)]) == 2
+    assert "not valid JSON" in one_line_error(capsys)
+
+
+def test_unknown_option_is_one_line(capsys):
+    assert run(["train", "--bogus"]) == 2
+    one_line_error(capsys)

@@ -68,6 +68,9 @@ def train(
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config field: key=value (repeatable).")] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
     checkpoint_every: Annotated[int, typer.Option(help="Save the run folder every N steps (0: only at the end).")] = 0,
+    backend: Annotated[str, typer.Option(
+        help="auto: the fully jitted JAX loop when the env is JAX-native and the algo supports it, else the "
+             "Gymnasium host loop; jax; gymnasium.")] = "auto",
 ) -> None:
     """Train an agent and write its run folder (config.json, model.safetensors, metrics.csv, tb/)."""
     from robustdrl import runs
@@ -83,15 +86,36 @@ def train(
         fail(f"--out {out} exists and is not a folder")
     if runs.is_run_folder(out) and not overwrite:
         fail(f"--out {out} already holds a run; pass --overwrite to replace it")
+    from robustdrl.envs.native import is_native
+    from robustdrl.fastpath import FAST_ALGOS, train_many
+
+    if backend not in ("auto", "jax", "gymnasium"):
+        fail(f"--backend must be auto, jax or gymnasium; got {backend!r}")
     agent_cls = agent_class(algo)
+    overrides = parse_overrides(set_ or [])
     # Building the agent validates env id, action space, config name, overrides, alpha and penalize
     # before anything is written.
-    agent = agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **parse_overrides(set_ or []))
+    agent = agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **overrides)
+    fast_ok = algo in FAST_ALGOS and is_native(env)
+    if backend == "jax" and not fast_ok:
+        fail(f"--backend jax needs a JAX-native env ({', '.join(sorted(['CartPole-v1', 'Acrobot-v1', 'Pendulum-v1']))}) "
+             f"and an algo in {', '.join(FAST_ALGOS)}; got {algo} on {env}")
+    use_jax = backend == "jax" or (backend == "auto" and fast_ok)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.training-"))
     try:
         started = time.perf_counter()
-        agent.learn(steps, progress_bar=progress, log_dir=staging, checkpoint_every=checkpoint_every or None)
+        if use_jax:
+            if progress:
+                typer.echo(f"training {algo} on {env} with the fully jitted JAX loop (one compiled program)...", err=True)
+            result = train_many(algo, env, agent.config, seeds=[seed], alphas=[alpha], penalize=penalize,
+                                total_timesteps=steps)
+            config_name = agent.config_name
+            agent = result.to_agent(0)
+            agent.config_name = config_name
+            write_tensorboard(staging, agent.metrics)
+        else:
+            agent.learn(steps, progress_bar=progress, log_dir=staging, checkpoint_every=checkpoint_every or None)
         elapsed = time.perf_counter() - started
         agent.save(staging)
         # Swap the finished run into place: --out holds either the complete new run or the old one.
@@ -111,6 +135,15 @@ def train(
         f"trained {algo} on {env} for {steps} steps in {elapsed:.1f} s ({steps / elapsed:.0f} steps/s); "
         f"{len(agent.metrics)} episodes, last-10 mean return {mean_recent:.1f}; run folder {out}"
     )
+
+
+def write_tensorboard(folder: Path, metrics: list[dict[str, Any]]) -> None:
+    """TensorBoard events from metric rows (for runs trained inside one compiled program)."""
+    from tensorboardX import SummaryWriter
+
+    with SummaryWriter(str(folder / "tb")) as writer:
+        for row in metrics:
+            writer.add_scalar("rollout/episode_return", row["episode_return"], row["step"])
 
 
 @app.command()

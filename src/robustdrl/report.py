@@ -1,0 +1,498 @@
+"""``robustdrl report RESULTS_DIR``: a sweep's figures and tables, with statistics across seeds.
+
+A sweep folder holds ``results.csv`` (tidy evaluation rows: env, algo, alpha, penalize, seed, param,
+value, episode, return, length, cell_id), ``experiment.json`` and one run folder per cell under
+``cells/<cell_id>/`` (``config.json``, ``metrics.csv``). The report goes to ``RESULTS_DIR/report/``:
+
+    robustness.{png,pdf}             return against the perturbed parameter (the paper's figure)
+    robustness_normalized.{png,pdf}  the same, each curve divided by its best mean
+    mean_performance.{png,pdf}       mean return over the grid against α, mean ± std over seeds
+    ablation.{png,pdf}               QR-DQN penalize train / test / both at one α (if the sweep has it)
+    training_curves.{png,pdf}        episode return against env step, mean over seeds ± std
+    summary.csv                      the numbers of the tables below
+    per_seed.csv                     nominal / worst-case / grid-mean return of every seed
+    report.md                        tables and the "does the penalty buy robustness" verdict
+
+Why these statistics: the paper reports single runs; the unit of replication is the *training
+seed*, so every number here is first reduced per seed (mean over that seed's episodes at each grid
+value), then summarised over seeds by the interquartile mean (IQM, ``scipy.stats.trim_mean(x,
+0.25)``: robust to one diverged seed, as rliable recommends) with a 95 % percentile-bootstrap CI
+over seeds. With 3–5 seeds these CIs are wide and approximate; the report says so rather than
+hiding it. Every file is written atomically (temporary name, then rename).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from robustdrl.errors import InvalidInputError
+
+REPORT_COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "return"]
+METRICS_COLUMNS = ["step", "episode_return"]
+CURVE_KEYS = ["env", "algo", "alpha", "penalize", "param"]
+STAT_NAMES = ("nominal", "worst", "grid_mean")
+CONFIDENCE = 0.95
+N_RESAMPLES = 2000
+BOOTSTRAP_SEED = 0
+ABLATION_MODES = ("train", "test", "both")
+
+
+# ----------------------------------------------------------------------------------------------
+# Statistics
+# ----------------------------------------------------------------------------------------------
+
+
+def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray | float:
+    """Interquartile mean: the mean of the middle 50 % (plain mean for fewer than 4 values)."""
+    from scipy import stats
+
+    return stats.trim_mean(values, 0.25, axis=axis)
+
+
+def iqm_ci(values: np.ndarray, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES,
+           seed: int = BOOTSTRAP_SEED) -> tuple[float, float, float]:
+    """(IQM, CI low, CI high) over seeds; percentile bootstrap with a fresh ``default_rng(seed)``.
+
+    A fresh generator per statistic makes every CI reproducible on its own (the tests recompute
+    them). Percentile, not BCa: BCa is undefined when every seed has the same return (CartPole's
+    500 cap). One seed gives no CI (NaN).
+    """
+    from scipy import stats
+
+    values = np.asarray(values, dtype=np.float64)
+    centre = float(iqm(values))
+    if len(values) < 2:
+        return centre, math.nan, math.nan
+    if np.all(values == values[0]):
+        return centre, centre, centre
+    result = stats.bootstrap((values,), iqm, n_resamples=n_resamples, confidence_level=confidence,
+                             method="percentile", vectorized=True, rng=np.random.default_rng(seed))
+    return centre, float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def nominal_grid_value(env: str, param: str, values: np.ndarray) -> float:
+    """The grid value closest to the parameter's nominal (training) value; the middle one if unknown."""
+    from robustdrl.envs.params import nominal_value
+
+    grid = np.unique(np.asarray(values, np.float64))
+    target = nominal_value(str(env), str(param))
+    if target is None:
+        return float(grid[len(grid) // 2])
+    return float(grid[int(np.argmin(np.abs(grid - target)))])
+
+
+def per_seed_stats(table: pd.DataFrame) -> pd.DataFrame:
+    """One row per (env, algo, alpha, penalize, param, seed): nominal, worst and grid-mean return.
+
+    Each is computed on that seed's curve (mean over its episodes at every grid value), so a seed
+    counts once whatever its number of episodes.
+    """
+    point_means = (table.groupby([*CURVE_KEYS, "seed", "value"], dropna=False, sort=True)["return"]
+                   .mean().reset_index(name="mean"))
+    rows = []
+    for key, curve in point_means.groupby([*CURVE_KEYS, "seed"], dropna=False, sort=True):
+        fields = dict(zip([*CURVE_KEYS, "seed"], key, strict=True))
+        grid = curve["value"].to_numpy(np.float64)
+        means = curve["mean"].to_numpy(np.float64)
+        nominal_at = nominal_grid_value(fields["env"], fields["param"], grid)
+        worst = int(np.argmin(means))
+        rows.append({**fields, "nominal_value": nominal_at,
+                     "nominal": float(means[grid == nominal_at][0]),
+                     "worst": float(means[worst]), "worst_value": float(grid[worst]),
+                     "grid_mean": float(means.mean()), "values": len(grid)})
+    return pd.DataFrame(rows)
+
+
+def summary_table(seeds: pd.DataFrame) -> pd.DataFrame:
+    """Per (env, algo, alpha, penalize, param): IQM and 95 % CI over seeds of each per-seed statistic."""
+    rows = []
+    for key, group in seeds.groupby(CURVE_KEYS, dropna=False, sort=True):
+        row: dict[str, Any] = dict(zip(CURVE_KEYS, key, strict=True))
+        row["seeds"] = len(group)
+        row["nominal_value"] = float(group["nominal_value"].iloc[0])
+        for name in STAT_NAMES:
+            centre, low, high = iqm_ci(group[name].to_numpy(np.float64))
+            row[f"{name}_iqm"], row[f"{name}_ci_low"], row[f"{name}_ci_high"] = centre, low, high
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# ----------------------------------------------------------------------------------------------
+# Inputs
+# ----------------------------------------------------------------------------------------------
+
+
+def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
+    """``results.csv`` checked for the columns the report needs; penalize filled as text."""
+    from robustdrl.plots import read_results
+
+    folder = Path(results_dir)
+    if not folder.is_dir():
+        raise InvalidInputError(f"results folder {folder} does not exist" if not folder.exists()
+                                else f"results folder {folder} is not a folder")
+    path = folder / "results.csv"
+    if not path.exists():
+        raise InvalidInputError(f"results folder {folder} has no results.csv (run `robustdrl sweep` first)")
+    table = read_results(path)
+    missing = [c for c in REPORT_COLUMNS if c not in table.columns]
+    if missing:
+        raise InvalidInputError(f"results file {path} lacks column(s) {', '.join(missing)}; needs {', '.join(REPORT_COLUMNS)}")
+    seeds = pd.to_numeric(table["seed"], errors="coerce")
+    if seeds.isna().any():
+        raise InvalidInputError(f"results file {path}: column seed holds a non-number (row {int(np.flatnonzero(seeds.isna())[0]) + 2})")
+    table["seed"] = seeds.astype(np.int64)
+    table["alpha"] = table["alpha"].fillna(0.0)
+    table["penalize"] = table["penalize"].fillna("none").astype(str)
+    table["algo"] = table["algo"].astype(str)
+    return table.drop(columns=["source"])
+
+
+def _cell_keys(table: pd.DataFrame, cells_dir: Path) -> dict[str, dict[str, Any]]:
+    """cell_id -> (env, algo, alpha, penalize, seed): from results.csv, else the cell's config.json."""
+    keys: dict[str, dict[str, Any]] = {}
+    if "cell_id" in table.columns:
+        for cell_id, group in table.groupby("cell_id", sort=True):
+            first = group.iloc[0]
+            keys[str(cell_id)] = {k: first[k] for k in ("env", "algo", "alpha", "penalize", "seed")}
+    if cells_dir.is_dir():
+        for folder in sorted(cells_dir.iterdir()):
+            if folder.name in keys or folder.name.startswith(".") or not (folder / "config.json").is_file():
+                continue
+            try:
+                info = json.loads((folder / "config.json").read_text())
+                keys[folder.name] = {"env": info["env_id"], "algo": info["algo"], "alpha": float(info.get("alpha", 0.0)),
+                                     "penalize": str(info.get("penalize", "both")), "seed": int(info.get("seed", 0))}
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+    return keys
+
+
+def read_training_curves(table: pd.DataFrame, results_dir: Path) -> tuple[pd.DataFrame, list[str]]:
+    """Every cell's metrics.csv (step, episode_return) with its keys; and the cells that had none."""
+    cells_dir = results_dir / "cells"
+    frames, skipped = [], []
+    for cell_id, keys in _cell_keys(table, cells_dir).items():
+        path = cells_dir / cell_id / "metrics.csv"
+        try:
+            metrics = pd.read_csv(path)
+        except (OSError, pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError):
+            skipped.append(cell_id)
+            continue
+        if any(c not in metrics.columns for c in METRICS_COLUMNS) or metrics.empty:
+            skipped.append(cell_id)
+            continue
+        metrics = metrics[METRICS_COLUMNS].apply(pd.to_numeric, errors="coerce").dropna()
+        frames.append(metrics.assign(cell_id=cell_id, **keys))
+    curves = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+    return curves, skipped
+
+
+# ----------------------------------------------------------------------------------------------
+# Figures
+# ----------------------------------------------------------------------------------------------
+
+
+def _new_figure(panels: int, width: float = 5.0, height: float = 3.8):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    ncols = min(3, panels)
+    nrows = math.ceil(panels / ncols)
+    fig = Figure(figsize=(width * ncols, height * nrows), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax in axes[panels:]:
+        ax.set_visible(False)
+    return fig, axes
+
+
+def _save_figure(fig, stem: Path) -> list[Path]:
+    """PNG and PDF, each rendered in memory and renamed into place."""
+    from robustdrl.runs import atomic_write_bytes
+
+    written = []
+    for fmt in ("png", "pdf"):
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=fmt, dpi=150)
+        path = stem.with_suffix(f".{fmt}")
+        atomic_write_bytes(path, buffer.getvalue())
+        written.append(path)
+    return written
+
+
+def _robustness_figures(table: pd.DataFrame, stem: Path, normalize: bool) -> list[Path]:
+    from robustdrl.plots import plot_robustness
+
+    return [plot_robustness(table, stem.with_suffix(ext), normalize=normalize) for ext in (".png", ".pdf")]
+
+
+def _label(algo: str, alpha: float, penalize: str) -> str:
+    label = f"{algo} α={alpha:g}"
+    return label + (f" ({penalize})" if penalize not in ("both", "none") and alpha > 0 else "")
+
+
+def _mean_performance_figure(seeds: pd.DataFrame, baselines: set[str], stem: Path) -> list[Path]:
+    """Grid-mean return against α per algo (mean ± std over seeds); α-free baselines as bands."""
+    panels = sorted(seeds.groupby(["env", "param"]).groups)
+    fig, axes = _new_figure(len(panels))
+    for ax, (env, param) in zip(axes, panels, strict=False):
+        panel = seeds[(seeds["env"] == env) & (seeds["param"] == param)]
+        main = panel[~panel["penalize"].isin(["train", "test"]) | (panel["alpha"] == 0)]
+        alphas = sorted(main.loc[~main["algo"].isin(baselines), "alpha"].unique())
+        for index, (algo, group) in enumerate(main.groupby("algo", sort=True)):
+            stats = group.groupby("alpha")["grid_mean"].agg(["mean", "std", "count"]).reset_index()
+            stats["std"] = stats["std"].fillna(0.0)
+            color = f"C{index % 10}"
+            if algo in baselines:
+                mean, std = float(stats["mean"].iloc[0]), float(stats["std"].iloc[0])
+                span = (min(alphas), max(alphas)) if alphas else (-0.5, 0.5)
+                ax.axhline(mean, color=color, linestyle="--", label=f"{algo} (no α), n={int(stats['count'].iloc[0])}")
+                ax.fill_between(span, mean - std, mean + std, color=color, alpha=0.15, linewidth=0)
+            else:
+                ax.errorbar(stats["alpha"], stats["mean"], yerr=stats["std"], marker="o", capsize=4, color=color,
+                            label=f"{algo}, n={int(stats['count'].max())} seeds")
+        ax.set_title(f"{env}: mean over the {param} grid")
+        ax.set_xlabel("α")
+        ax.set_ylabel("mean return over the grid (mean ± std over seeds)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    return _save_figure(fig, stem)
+
+
+def _ablation_rows(table: pd.DataFrame) -> tuple[pd.DataFrame, float] | None:
+    """QR-DQN rows at the α > 0 that has the most penalize modes (at least 2), plus its α = 0 rows."""
+    qr = table[table["algo"] == "qrdqn"]
+    modes = qr[(qr["alpha"] > 0) & qr["penalize"].isin(ABLATION_MODES)].groupby("alpha")["penalize"].nunique()
+    modes = modes[modes >= 2]
+    if modes.empty:
+        return None
+    alpha = float(modes[modes == modes.max()].index.max())  # the most modes; ties: the largest α
+    chosen = qr[((qr["alpha"] == alpha) & qr["penalize"].isin(ABLATION_MODES)) | (qr["alpha"] == 0)]
+    return chosen, alpha
+
+
+def _training_figure(curves: pd.DataFrame, baselines: set[str], stem: Path, points: int = 100,
+                     window: int = 10) -> list[Path]:
+    """Episode return against env step: each seed smoothed (rolling mean over ``window`` episodes)
+    and interpolated onto a common step grid, then mean ± std over seeds."""
+    envs = sorted(curves["env"].unique())
+    fig, axes = _new_figure(len(envs), width=6.0)
+    for ax, env in zip(axes, envs, strict=False):
+        panel = curves[curves["env"] == env]
+        for (algo, alpha, penalize), group in panel.groupby(["algo", "alpha", "penalize"], sort=True):
+            seeds = [g.sort_values("step") for _, g in group.groupby("cell_id")]
+            end = min(float(g["step"].max()) for g in seeds)
+            start = max(float(g["step"].min()) for g in seeds)
+            if not end > start:
+                continue
+            steps = np.linspace(start, end, points)
+            smoothed = np.stack([
+                np.interp(steps, g["step"].to_numpy(np.float64),
+                          g["episode_return"].rolling(window, min_periods=1).mean().to_numpy(np.float64))
+                for g in seeds])
+            mean, std = smoothed.mean(axis=0), smoothed.std(axis=0)
+            name = str(algo) if algo in baselines else _label(algo, alpha, penalize)
+            (line,) = ax.plot(steps, mean, linewidth=1.5, label=f"{name}, n={len(seeds)}")
+            ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.15, linewidth=0)
+        ax.set_title(f"{env}: training")
+        ax.set_xlabel("env step")
+        ax.set_ylabel(f"episode return (rolling {window}, mean ± std over seeds)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="x-small")
+    return _save_figure(fig, stem)
+
+
+# ----------------------------------------------------------------------------------------------
+# report.md
+# ----------------------------------------------------------------------------------------------
+
+
+def fmt(value: float) -> str:
+    """Returns at a readable precision: one decimal from 10 up, three significant digits below."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    return f"{value:.1f}" if abs(value) >= 10 else f"{value:.3g}"
+
+
+def fmt_ci(row: pd.Series, name: str) -> str:
+    return f"{fmt(row[f'{name}_iqm'])} [{fmt(row[f'{name}_ci_low'])}, {fmt(row[f'{name}_ci_high'])}]"
+
+
+def _overlap(a: pd.Series, b: pd.Series, name: str = "worst") -> bool | None:
+    lows, highs = (a[f"{name}_ci_low"], b[f"{name}_ci_low"]), (a[f"{name}_ci_high"], b[f"{name}_ci_high"])
+    if any(math.isnan(x) for x in (*lows, *highs)):
+        return None
+    return max(lows) <= min(highs)
+
+
+def _comparison(best: pd.Series, other: pd.Series, other_name: str) -> str:
+    diff = best["worst_iqm"] - other["worst_iqm"]
+    overlap = _overlap(best, other)
+    text = f"vs {other_name} {fmt_ci(other, 'worst')}: {'+' if diff >= 0 else ''}{fmt(diff)}"
+    if overlap is None:
+        return text + " (no CI: a single seed)"
+    if overlap:
+        return text + " — the CIs overlap, so this difference is not resolved by these seeds"
+    return text + (" — the CIs do not overlap (better)" if diff > 0 else " — the CIs do not overlap (worse)")
+
+
+def verdicts(summary: pd.DataFrame, baselines: set[str]) -> list[str]:
+    """Per (env, param) and penalised algo: the best α (by worst-case IQM) against α = 0 and baselines."""
+    lines = []
+    for (env, param), panel in summary.groupby(["env", "param"], sort=True):
+        base_rows = panel[panel["algo"].isin(baselines)]
+        for algo, rows in panel[~panel["algo"].isin(baselines)].groupby("algo", sort=True):
+            penalised = rows[(rows["alpha"] > 0) & (rows["penalize"] == "both")]
+            if penalised.empty:
+                penalised = rows[rows["alpha"] > 0]
+            zero = rows[rows["alpha"] == 0]
+            if penalised.empty:
+                continue
+            best = penalised.loc[penalised["worst_iqm"].idxmax()]
+            head = (f"- **{env}, {param}, {algo}**: best α = {best['alpha']:g} ({best['penalize']}), "
+                    f"worst-case IQM {fmt_ci(best, 'worst')}")
+            parts = []
+            if not zero.empty:
+                parts.append(_comparison(best, zero.iloc[0], "α = 0"))
+            for _, base in base_rows.iterrows():
+                parts.append(_comparison(best, base, str(base["algo"])))
+            lines.append(head + ("; " + "; ".join(parts) if parts else "") + ".")
+    return lines
+
+
+def _ablation_lines(summary: pd.DataFrame, alpha: float) -> list[str]:
+    lines = []
+    for (env, param), panel in summary[summary["algo"] == "qrdqn"].groupby(["env", "param"], sort=True):
+        modes = panel[(panel["alpha"] == alpha) & panel["penalize"].isin(ABLATION_MODES)].set_index("penalize")
+        zero = panel[panel["alpha"] == 0]
+        parts = [f"{mode} {fmt_ci(modes.loc[mode], 'worst')}" for mode in ABLATION_MODES if mode in modes.index]
+        if not zero.empty:
+            parts.append(f"α = 0 {fmt_ci(zero.iloc[0], 'worst')}")
+        if len(modes) >= 2:
+            lines.append(f"- {env}, {param}: " + "; ".join(parts) + ".")
+    return lines
+
+
+def _markdown_table(summary: pd.DataFrame) -> list[str]:
+    lines = ["| env | param | algo | α | penalize | seeds | nominal return (at) | worst case over the grid | mean over the grid |",
+             "| --- | --- | --- | ---: | --- | ---: | --- | --- | --- |"]
+    for _, row in summary.iterrows():
+        lines.append(f"| {row['env']} | {row['param']} | {row['algo']} | {row['alpha']:g} | {row['penalize']} | "
+                     f"{row['seeds']} | {fmt_ci(row, 'nominal')} ({row['nominal_value']:g}) | {fmt_ci(row, 'worst')} | "
+                     f"{fmt_ci(row, 'grid_mean')} |")
+    return lines
+
+
+def _seed_range(summary: pd.DataFrame) -> str:
+    low, high = int(summary["seeds"].min()), int(summary["seeds"].max())
+    return str(low) if low == high else f"{low}–{high}"
+
+
+def _markdown(results_dir: Path, table: pd.DataFrame, summary: pd.DataFrame, baselines: set[str],
+              figures: dict[str, str], skipped: list[str], ablation_alpha: float | None) -> str:
+    experiment: dict[str, Any] = {}
+    try:
+        experiment = json.loads((results_dir / "experiment.json").read_text())
+    except (OSError, ValueError):
+        pass
+    name = experiment.get("name") or results_dir.name
+    lines = [f"# Report: {name}", ""]
+    if experiment.get("description"):
+        lines += [str(experiment["description"]), ""]
+    lines += [
+        f"From `{results_dir / 'results.csv'}`: {len(table)} episodes, {table.groupby(CURVE_KEYS[:-1] + ['seed']).ngroups} "
+        f"trained agents. Regenerate with `robustdrl report {results_dir}`.",
+        "",
+        "Every number is first computed per training seed (mean over that seed's episodes at each grid value: "
+        "the return at the grid value closest to the nominal, the worst value over the grid, the mean over the grid), "
+        f"then summarised over seeds as the IQM (interquartile mean) with a {CONFIDENCE:.0%} percentile-bootstrap CI "
+        f"over seeds ({N_RESAMPLES} resamples). With {_seed_range(summary)} seeds per row these CIs are approximate "
+        "(a percentile bootstrap over few seeds tends to be too narrow); with fewer than 4 seeds the IQM is the plain mean.",
+        "",
+        "## Does the penalty buy robustness?",
+        "",
+        "The best α is chosen on the same seeds it is judged on, which favours the penalty; a difference counts "
+        "only where the CIs do not overlap.",
+        "",
+    ]
+    lines += verdicts(summary, baselines) or ["- No algorithm with α > 0 in these results: nothing to compare."]
+    lines += ["", "## Figures", ""]
+    for title, path in figures.items():
+        lines += [f"### {title}", "", f"![{title}]({path})", ""]
+        if path == "ablation.png" and ablation_alpha is not None:
+            lines += [f"QR-DQN with the penalty at α = {ablation_alpha:g} applied in training only, at test only, and in "
+                      "both phases (the paper's \"full penalization\"), with α = 0 for reference. Worst case over the grid:", ""]
+            lines += _ablation_lines(summary, ablation_alpha) + [""]
+    lines += ["## Tables", ""]
+    for (env, param), panel in summary.groupby(["env", "param"], sort=True):
+        lines += [f"### {env}, {param}", "", *_markdown_table(panel), ""]
+    lines += ["Machine-readable: `summary.csv` (these tables), `per_seed.csv` (every seed's numbers).", ""]
+    if skipped:
+        lines += [f"Training curves leave out {len(skipped)} cell(s) without a readable metrics.csv: "
+                  + ", ".join(f"`{c}`" for c in skipped[:10]) + (" …" if len(skipped) > 10 else "") + ".", ""]
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# Entry point
+# ----------------------------------------------------------------------------------------------
+
+
+def make_report(results_dir: str | os.PathLike, out_dir: str | os.PathLike | None = None) -> Path:
+    """Write the figures (PNG and PDF), ``summary.csv``, ``per_seed.csv`` and ``report.md``; return the folder.
+
+    ``out_dir`` defaults to ``RESULTS_DIR/report``. Missing or malformed inputs raise
+    :class:`~robustdrl.errors.InvalidInputError` before anything is written.
+    """
+    from robustdrl.runs import atomic_write_text
+
+    results_dir = Path(results_dir)
+    table = read_sweep_results(results_dir)
+    out = Path(out_dir) if out_dir is not None else results_dir / "report"
+    if out.exists() and not out.is_dir():
+        raise InvalidInputError(f"report folder {out} exists and is not a folder")
+    seeds = per_seed_stats(table)
+    summary = summary_table(seeds)
+    curves, skipped = read_training_curves(table, results_dir)
+    # Algorithms never run with α > 0 are the α-free baselines (PPO, SAC: α = 0, penalize none).
+    baselines = {str(a) for a, g in table.groupby("algo") if not (g["alpha"] > 0).any()}
+
+    out.mkdir(parents=True, exist_ok=True)
+    figures: dict[str, str] = {}
+    # The main figures show the paper's algorithm; the train/test-only variants go to the ablation.
+    main = table[~table["penalize"].isin(["train", "test"]) | (table["alpha"] == 0)]
+    main = (main if not main.empty else table).copy()
+    main.loc[main["algo"].isin(baselines), "alpha"] = np.nan  # α means nothing to PPO/SAC: no "α=0" label
+    _robustness_figures(main, out / "robustness", normalize=False)
+    figures["Return against the perturbed parameter"] = "robustness.png"
+    _robustness_figures(main, out / "robustness_normalized", normalize=True)
+    figures["Normalised return against the perturbed parameter"] = "robustness_normalized.png"
+    _mean_performance_figure(seeds, baselines, out / "mean_performance")
+    figures["Mean performance over the grid against α"] = "mean_performance.png"
+    ablation = _ablation_rows(table)
+    if ablation is not None:
+        rows = ablation[0].copy()
+        # plots.py names only non-"both" modes; in the ablation "both" must be named too.
+        rows.loc[rows["alpha"] > 0, "penalize"] = rows.loc[rows["alpha"] > 0, "penalize"].replace({"both": "both, full"})
+        _robustness_figures(rows, out / "ablation", normalize=False)
+        figures[f"Ablation: where the penalty applies (QR-DQN, α = {ablation[1]:g})"] = "ablation.png"
+    if not curves.empty:
+        _training_figure(curves, baselines, out / "training_curves")
+        figures["Training curves"] = "training_curves.png"
+
+    atomic_write_text(out / "per_seed.csv", seeds.to_csv(index=False))
+    atomic_write_text(out / "summary.csv", summary.to_csv(index=False))
+    atomic_write_text(out / "report.md", _markdown(results_dir, table, summary, baselines, figures, skipped,
+                                                   ablation[1] if ablation is not None else None))
+    return out
+
+
+__all__ = ["iqm", "iqm_ci", "make_report", "nominal_grid_value", "per_seed_stats", "read_sweep_results", "summary_table"]

@@ -1,0 +1,176 @@
+"""`robustdrl report`: figures and tables from a synthetic sweep folder, numbers recomputed here."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+from robustdrl.cli import run
+from robustdrl.errors import InvalidInputError
+from robustdrl.report import fmt, iqm_ci, make_report
+
+VALUES = (0.5, 1.0, 1.5, 2.0)
+SEEDS = (0, 1, 2)
+EPISODES = 2
+# (algo, alpha, penalize): QR-DQN at α = 0 and 1, its ablation variants at α = 1, and PPO (no α).
+CURVES = [("qrdqn", 0.0, "both"), ("qrdqn", 1.0, "both"), ("qrdqn", 1.0, "train"), ("qrdqn", 1.0, "test"),
+          ("ppo", 0.0, "none")]
+COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "episode", "return", "length", "cell_id"]
+
+
+def cell_id(algo, alpha, penalize, seed):
+    return f"CartPole-v1__{algo}__cartpole__a{alpha:g}__{penalize}__s{seed}"
+
+
+def fake_return(algo, alpha, penalize, seed, value, episode):
+    """Deterministic and different per seed/episode, with a robustness shape that depends on α."""
+    drop = {"qrdqn": 300.0 / (1.0 + alpha), "ppo": 250.0}[algo] * abs(value - 1.0)
+    return 480.0 - drop + 7.0 * seed - 3.0 * episode + (5.0 if penalize == "train" else 0.0) + 11.0 * (seed == 2) * value
+
+
+def write_sweep(root):
+    folder = root / "results" / "demo"
+    rows = []
+    for algo, alpha, penalize in CURVES:
+        for seed in SEEDS:
+            cid = cell_id(algo, alpha, penalize, seed)
+            for value in VALUES:
+                for episode in range(EPISODES):
+                    rows.append({"env": "CartPole-v1", "algo": algo, "alpha": alpha, "penalize": penalize, "seed": seed,
+                                 "param": "pole_length", "value": value, "episode": episode,
+                                 "return": fake_return(algo, alpha, penalize, seed, value, episode), "length": 500,
+                                 "cell_id": cid})
+            cell = folder / "cells" / cid
+            cell.mkdir(parents=True)
+            (cell / "config.json").write_text(json.dumps({"algo": algo, "env_id": "CartPole-v1", "alpha": alpha,
+                                                          "penalize": penalize, "seed": seed}))
+            steps = np.arange(1, 41) * 250
+            pd.DataFrame({"step": steps, "episode": np.arange(40), "episode_return": np.minimum(500, steps / 20 + seed),
+                          "episode_length": 100, "loss": 0.1, "exploration": 0.05, "time": 1.0}).to_csv(cell / "metrics.csv", index=False)
+    pd.DataFrame(rows, columns=COLUMNS).to_csv(folder / "results.csv", index=False)
+    (folder / "experiment.json").write_text(json.dumps({"name": "demo", "description": "A synthetic sweep."}))
+    return folder
+
+
+@pytest.fixture
+def sweep(tmp_path):
+    return write_sweep(tmp_path)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    """One report for the read-only tests: rendering ten figures is most of this file's run time."""
+    folder = write_sweep(tmp_path_factory.mktemp("sweep"))
+    return folder, make_report(folder)
+
+
+def expected_stats(algo, alpha, penalize):
+    """Independent recomputation: per seed, the mean over episodes at each value, then IQM over seeds."""
+    per_seed = {"nominal": [], "worst": [], "grid_mean": []}
+    for seed in SEEDS:
+        curve = [np.mean([fake_return(algo, alpha, penalize, seed, v, e) for e in range(EPISODES)]) for v in VALUES]
+        per_seed["nominal"].append(curve[VALUES.index(1.0)])
+        per_seed["worst"].append(min(curve))
+        per_seed["grid_mean"].append(np.mean(curve))
+    out = {}
+    for name, xs in per_seed.items():
+        xs = np.array(xs)
+        ci = stats.bootstrap((xs,), lambda x, axis: stats.trim_mean(x, 0.25, axis=axis), n_resamples=2000,
+                             confidence_level=0.95, method="percentile", rng=np.random.default_rng(0))
+        out[name] = (stats.trim_mean(xs, 0.25), ci.confidence_interval.low, ci.confidence_interval.high)
+    return out
+
+
+def test_report_writes_every_file(report):
+    sweep, out = report
+    assert out == sweep / "report"
+    for stem in ("robustness", "robustness_normalized", "mean_performance", "ablation", "training_curves"):
+        assert (out / f"{stem}.png").read_bytes().startswith(b"\x89PNG")
+        assert (out / f"{stem}.pdf").read_bytes().startswith(b"%PDF")
+        assert (out / f"{stem}.png").stat().st_size > 10_000
+    assert {p.name for p in out.iterdir() if p.name.startswith(".")} == set()  # no temporary files left
+    text = (out / "report.md").read_text()
+    assert text.startswith("# Report: demo") and "A synthetic sweep." in text
+    for figure in ("robustness.png", "ablation.png", "training_curves.png", "mean_performance.png"):
+        assert f"]({figure})" in text
+
+
+def test_table_numbers_match_an_independent_computation(report):
+    out = report[1]
+    summary = pd.read_csv(out / "summary.csv")
+    text = (out / "report.md").read_text()
+    assert len(summary) == len(CURVES)
+    for algo, alpha, penalize in CURVES:
+        row = summary[(summary["algo"] == algo) & (summary["alpha"] == alpha) & (summary["penalize"] == penalize)]
+        assert len(row) == 1
+        row = row.iloc[0]
+        assert row["seeds"] == 3 and row["nominal_value"] == 1.0
+        for name, (centre, low, high) in expected_stats(algo, alpha, penalize).items():
+            assert row[f"{name}_iqm"] == pytest.approx(centre, rel=1e-12)
+            assert row[f"{name}_ci_low"] == pytest.approx(low, rel=1e-12)
+            assert row[f"{name}_ci_high"] == pytest.approx(high, rel=1e-12)
+            assert f"{fmt(centre)} [{fmt(low)}, {fmt(high)}]" in text
+    per_seed = pd.read_csv(out / "per_seed.csv")
+    assert len(per_seed) == len(CURVES) * len(SEEDS)
+
+
+def test_verdict_compares_best_alpha_with_alpha_zero_and_ppo(report):
+    text = (report[1] / "report.md").read_text()
+    verdict = [line for line in text.splitlines() if line.startswith("- **CartPole-v1, pole_length, qrdqn**")]
+    assert len(verdict) == 1
+    line = verdict[0]
+    assert "best α = 1 (both)" in line and "vs α = 0" in line and "vs ppo" in line
+    best, zero = expected_stats("qrdqn", 1.0, "both")["worst"], expected_stats("qrdqn", 0.0, "both")["worst"]
+    assert f"+{fmt(best[0] - zero[0])}" in line
+    disjoint = best[1] > zero[2]
+    assert ("do not overlap (better)" in line) == disjoint
+    ablation = [line for line in text.splitlines() if line.startswith("- CartPole-v1, pole_length: train ")]
+    assert len(ablation) == 1 and "; test " in ablation[0] and "; both " in ablation[0] and "; α = 0 " in ablation[0]
+
+
+def test_cli_with_out_and_a_cell_without_metrics(sweep, tmp_path, capsys):
+    (sweep / "cells" / cell_id("ppo", 0.0, "none", 1) / "metrics.csv").unlink()
+    target = tmp_path / "elsewhere"
+    assert run(["report", str(sweep), "--out", str(target)]) == 0
+    assert (target / "report.md").is_file() and not (sweep / "report").exists()
+    assert "report.md" in capsys.readouterr().out
+    text = (target / "report.md").read_text()
+    assert "leave out 1 cell(s)" in text and cell_id("ppo", 0.0, "none", 1) in text
+    assert (target / "training_curves.png").is_file()
+
+
+def test_bad_inputs(tmp_path, sweep, capsys):
+    with pytest.raises(InvalidInputError, match="does not exist"):
+        make_report(tmp_path / "nowhere")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(InvalidInputError, match="no results.csv"):
+        make_report(empty)
+    table = pd.read_csv(sweep / "results.csv")
+    table.drop(columns=["seed"]).to_csv(sweep / "results.csv", index=False)
+    with pytest.raises(InvalidInputError, match="lacks column.*seed"):
+        make_report(sweep)
+    table.drop(columns=["return"]).to_csv(sweep / "results.csv", index=False)
+    with pytest.raises(InvalidInputError, match="lacks column.*return"):
+        make_report(sweep)
+    table.iloc[:0].to_csv(sweep / "results.csv", index=False)
+    with pytest.raises(InvalidInputError, match="no rows"):
+        make_report(sweep)
+    assert not (sweep / "report").exists()
+    assert run(["report", str(empty)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
+
+
+def test_iqm_ci_trims_and_handles_degenerate_seeds():
+    xs = np.array([0.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0, 1000.0])
+    centre, low, high = iqm_ci(xs)
+    assert centre == pytest.approx(np.mean([11.0, 12.0, 13.0, 14.0]))
+    assert low <= centre <= high
+    assert iqm_ci(np.array([500.0, 500.0, 500.0])) == (500.0, 500.0, 500.0)
+    single = iqm_ci(np.array([3.0]))
+    assert single[0] == 3.0 and np.isnan(single[1]) and np.isnan(single[2])

@@ -1,0 +1,768 @@
+"""PPO, the paper's baseline for the discrete comparisons (CartPole-v1, Acrobot-v1).
+
+Proximal Policy Optimization (Schulman et al. 2017, arXiv:1707.06347), in the form of
+Stable-Baselines3's implementation, which the paper's baselines used (seed §5, appendix D).
+Equation numbers below are the PPO paper's.
+
+- Probability ratio r_t(θ) = π_θ(a_t|s_t) / π_θold(a_t|s_t), computed as exp(log π_θ − log π_θold).
+- Clipped surrogate (eq. 7):  L^CLIP(θ) = Ê_t[ min( r_t(θ) Â_t, clip(r_t(θ), 1 − ε, 1 + ε) Â_t ) ].
+- Combined objective (eq. 9): L^{CLIP+VF+S}(θ) = Ê_t[ L^CLIP_t(θ) − c_1 L^VF_t(θ) + c_2 S[π_θ](s_t) ],
+  with L^VF_t = (V_θ(s_t) − V_t^targ)² and S the policy entropy. We *minimise* its negative:
+  ``loss = −L^CLIP + vf_coef · mean((V − V^targ)²) − ent_coef · mean(S)``. The actor and the critic
+  are separate networks (SB3's default), but one optimiser steps both, so the loss is one sum.
+- Generalised advantage estimation (eq. 11–12, Schulman et al. 2016):
+  δ_t = r_t + γ V(s_{t+1}) − V(s_t),   Â_t = δ_t + (γλ) Â_{t+1},  value targets V_t^targ = Â_t + V(s_t).
+  Episode ends: at a *termination* s_{t+1} is terminal, V(s_{t+1}) = 0; at a *time-limit
+  truncation* the episode was cut, not ended, so δ_t bootstraps with V(final_obs). In both cases the
+  trace Â_{t+1} of the next episode is not carried back.
+- Advantages are normalised per minibatch (zero mean, unit std), as in SB3 and the PPO reference code.
+- Algorithm 1: N actors (``n_envs``) collect T (``n_steps``) steps each; K (``n_epochs``) epochs of
+  minibatch Adam on the N·T samples. The whole update — advantages, every epoch and every minibatch —
+  is one jitted function (``lax.scan`` over epochs, inside it over minibatches).
+
+Details that follow SB3 (and the PPO reference implementation): orthogonal initialisation (hidden
+layers gain √2, policy head 0.01, value head 1, biases 0); Adam ε = 1e-5; global gradient-norm
+clipping at 0.5; linear schedules of the learning rate and ε computed once per rollout from the
+fraction of training left. Discrete actions use a Categorical over logits; continuous actions a
+diagonal Gaussian with a state-independent log std, sampled unclipped and clipped to the action box
+only when sent to the env (so log-probabilities stay those of the sampled actions).
+
+PPO has no distributional critic: ``alpha`` and ``penalize`` are accepted (so every agent takes the
+same arguments and the CLI works) and ignored.
+
+The functional core is ``init``, ``act``, ``gae``, ``clipped_surrogate``, ``ppo_loss`` and
+``update``; :class:`PPO` is the SB3-shaped face that collects rollouts in a vectorized Gymnasium env.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import flax.linen as nn
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax import Array
+
+from robustdrl.agents.base import Agent
+from robustdrl.configs import require
+from robustdrl.errors import InvalidInputError
+from robustdrl.networks import ACTIVATIONS, MLP
+
+SCHEDULES = ("constant", "linear")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Hyperparameters of PPO.
+
+    The named configs take every value the seed's tables give (appendix D, PPO columns) and complete
+    them with RL Zoo's tuned PPO settings (``hyperparams/ppo.yml``) where the tables are silent.
+
+    ``ppo-cartpole`` — from the paper: learning rate 3e-4, γ = 0.99, minibatch 256, GAE λ = 0.8,
+    entropy coefficient 0, 256:256 ReLU for the policy and the critic. From RL Zoo (CartPole-v1):
+    8 envs × 32 steps (so a rollout of 256 samples is exactly one minibatch), 20 epochs, linear
+    decay of the learning rate and of ε = 0.2 to 0 (``lin_0.001``, ``lin_0.2``). Conflicts: RL Zoo
+    uses lr ``lin_0.001`` and γ = 0.98; we keep the paper's 3e-4 and 0.99 and take only the linear
+    *schedule* from RL Zoo (the table states one number, the value at the start).
+
+    ``ppo-acrobot`` — from the paper: learning rate 3e-4, γ = 0.99, minibatch 64, GAE λ = 0.95
+    (RL Zoo: 0.94), entropy 0, 256:256 ReLU. From RL Zoo (Acrobot-v1): 16 envs × 256 steps, 4 epochs,
+    ``normalize: true`` — running normalisation of observations *and* rewards (SB3's VecNormalize:
+    clip 10, ε = 1e-8, reward scaled by the std of the discounted return). The running statistics are
+    part of the state pytree, so ``save``/``load`` restore them. ε = 0.2 constant, lr constant
+    (SB3's defaults, which RL Zoo does not override for Acrobot).
+
+    Both: SB3's defaults for what neither source sets — value coefficient 0.5, max gradient norm 0.5,
+    Adam ε = 1e-5, per-minibatch advantage normalisation, orthogonal initialisation, no value
+    clipping, no KL early stopping. The tables' "gradient steps per iteration 1" has no meaning for
+    PPO (the schedule is epochs × minibatches) and is not used.
+    """
+
+    learning_rate: float = 3e-4
+    lr_schedule: str = "linear"
+    n_envs: int = 8
+    n_steps: int = 32
+    batch_size: int = 256
+    n_epochs: int = 20
+    gamma: float = 0.99
+    gae_lambda: float = 0.8
+    clip_range: float = 0.2
+    clip_schedule: str = "linear"
+    normalize_advantage: bool = True
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float | None = 0.5
+    adam_eps: float = 1e-5
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "relu"
+    ortho_init: bool = True
+    log_std_init: float = 0.0
+    normalize_obs: bool = False
+    normalize_reward: bool = False
+    clip_obs: float = 10.0
+    clip_reward: float = 10.0
+
+    def __post_init__(self) -> None:
+        def finite(x: Any) -> bool:
+            return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+        def whole(x: Any) -> bool:
+            return isinstance(x, int) and not isinstance(x, bool)
+
+        require(finite(self.learning_rate) and self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate!r}")
+        require(self.lr_schedule in SCHEDULES, f"lr_schedule must be one of {', '.join(SCHEDULES)}; got {self.lr_schedule!r}")
+        require(self.clip_schedule in SCHEDULES, f"clip_schedule must be one of {', '.join(SCHEDULES)}; got {self.clip_schedule!r}")
+        for name in ("n_envs", "n_steps", "batch_size", "n_epochs"):
+            value = getattr(self, name)
+            require(whole(value) and value >= 1, f"{name} must be an integer >= 1, got {value!r}")
+        rollout = self.n_envs * self.n_steps
+        require(rollout % self.batch_size == 0,
+                f"batch_size ({self.batch_size}) must divide the rollout size n_envs * n_steps = {rollout}")
+        require(finite(self.gamma) and 0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma!r}")
+        require(finite(self.gae_lambda) and 0.0 <= self.gae_lambda <= 1.0, f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
+        require(finite(self.clip_range) and self.clip_range > 0, f"clip_range must be > 0, got {self.clip_range!r}")
+        require(finite(self.ent_coef) and self.ent_coef >= 0, f"ent_coef must be >= 0, got {self.ent_coef!r}")
+        require(finite(self.vf_coef) and self.vf_coef >= 0, f"vf_coef must be >= 0, got {self.vf_coef!r}")
+        require(self.max_grad_norm is None or (finite(self.max_grad_norm) and self.max_grad_norm > 0),
+                f"max_grad_norm must be > 0 or null, got {self.max_grad_norm!r}")
+        require(finite(self.adam_eps) and self.adam_eps > 0, f"adam_eps must be > 0, got {self.adam_eps!r}")
+        require(len(self.hidden) >= 1 and all(whole(h) and h >= 1 for h in self.hidden),
+                f"hidden must be a non-empty list of positive integer widths, got {self.hidden!r}")
+        require(self.activation in ACTIVATIONS, f"activation must be one of {', '.join(sorted(ACTIVATIONS))}; got {self.activation!r}")
+        require(finite(self.log_std_init), f"log_std_init must be a finite number, got {self.log_std_init!r}")
+        for name in ("normalize_advantage", "ortho_init", "normalize_obs", "normalize_reward"):
+            require(isinstance(getattr(self, name), bool), f"{name} must be true or false, got {getattr(self, name)!r}")
+        require(finite(self.clip_obs) and self.clip_obs > 0, f"clip_obs must be > 0, got {self.clip_obs!r}")
+        require(finite(self.clip_reward) and self.clip_reward > 0, f"clip_reward must be > 0, got {self.clip_reward!r}")
+
+    @property
+    def rollout_size(self) -> int:
+        return self.n_envs * self.n_steps
+
+    @property
+    def n_minibatches(self) -> int:
+        return self.rollout_size // self.batch_size
+
+
+CONFIGS: dict[str, PPOConfig] = {
+    # Seed appendix D, PPO column of "best hyperparameters for CartPole-v1" + RL Zoo (see docstring).
+    "ppo-cartpole": PPOConfig(),
+    # Seed appendix D, PPO column of "best hyperparameters for Acrobot-v1" + RL Zoo (see docstring).
+    "ppo-acrobot": PPOConfig(
+        lr_schedule="constant",
+        n_envs=16,
+        n_steps=256,
+        batch_size=64,
+        n_epochs=4,
+        gae_lambda=0.95,
+        clip_schedule="constant",
+        normalize_obs=True,
+        normalize_reward=True,
+    ),
+}
+
+
+# ----------------------------------------------------------------------------------------------
+# Running statistics (observation and return normalisation)
+# ----------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class RunningStats:
+    """Mean and variance of a stream of batches (Chan et al.'s parallel update), as in SB3's
+    ``RunningMeanStd``: the count starts at 1e-4 so the first batch dominates the prior (0, 1).
+
+    The arithmetic below is written with array methods only, so the same functions run on numpy
+    arrays in the host loop and on jax arrays under ``jit``.
+    """
+
+    mean: Array
+    var: Array
+    count: Array
+
+
+def running_stats_init(shape: tuple[int, ...]) -> RunningStats:
+    return RunningStats(mean=jnp.zeros(shape, jnp.float32), var=jnp.ones(shape, jnp.float32),
+                        count=jnp.float32(1e-4))
+
+
+def running_stats_update(stats: RunningStats, batch: Any) -> RunningStats:
+    """Fold a batch (leading axis = samples) into the statistics."""
+    n = batch.shape[0]
+    batch_mean, batch_var = batch.mean(0), batch.var(0)
+    delta = batch_mean - stats.mean
+    total = stats.count + n
+    m2 = stats.var * stats.count + batch_var * n + delta**2 * stats.count * n / total
+    return RunningStats(mean=stats.mean + delta * n / total, var=m2 / total, count=total)
+
+
+def normalize(stats: RunningStats, x: Any, clip: float, epsilon: float = 1e-8) -> Any:
+    """(x − mean) / √(var + ε), clipped to [−clip, clip] (SB3's VecNormalize)."""
+    return ((x - stats.mean) / (stats.var + epsilon) ** 0.5).clip(-clip, clip)
+
+
+# ----------------------------------------------------------------------------------------------
+# Network and action distributions
+# ----------------------------------------------------------------------------------------------
+
+
+class ActorCritic(nn.Module):
+    """Separate actor and critic MLPs. The actor gives Categorical logits (discrete) or the mean of
+    a diagonal Gaussian with a learned, state-independent log std (continuous)."""
+
+    action_dim: int
+    continuous: bool
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "relu"
+    ortho_init: bool = True
+    log_std_init: float = 0.0
+
+    def setup(self) -> None:
+        if self.ortho_init:
+            ortho = nn.initializers.orthogonal
+            hidden_init, policy_init, value_init = ortho(math.sqrt(2.0)), ortho(0.01), ortho(1.0)
+        else:
+            hidden_init = policy_init = value_init = nn.initializers.lecun_normal()
+        self.actor = MLP(self.hidden, self.action_dim, self.activation, hidden_init, policy_init)
+        self.critic = MLP(self.hidden, 1, self.activation, hidden_init, value_init)
+        if self.continuous:
+            self.log_std = self.param("log_std", nn.initializers.constant(self.log_std_init), (self.action_dim,))
+
+    def __call__(self, obs: Array) -> tuple[tuple[Array, Array], Array]:
+        return self.policy(obs), self.value(obs)
+
+    def policy(self, obs: Array) -> tuple[Array, Array]:
+        """(logits, unused zeros) or (mean, log std broadcast to the mean's shape)."""
+        out = self.actor(obs)
+        if self.continuous:
+            return out, jnp.broadcast_to(self.log_std, out.shape)
+        return out, jnp.zeros_like(out)
+
+    def value(self, obs: Array) -> Array:
+        return self.critic(obs)[..., 0]
+
+
+def log_prob(dist: tuple[Array, Array], action: Array, continuous: bool) -> Array:
+    if continuous:
+        mean, log_std = dist
+        z = (action - mean) * jnp.exp(-log_std)
+        return (-0.5 * z**2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi)).sum(-1)
+    logits = jax.nn.log_softmax(dist[0])
+    return jnp.take_along_axis(logits, action[..., None].astype(jnp.int32), axis=-1)[..., 0]
+
+
+def entropy(dist: tuple[Array, Array], continuous: bool) -> Array:
+    if continuous:
+        return (dist[1] + 0.5 * jnp.log(2.0 * jnp.pi * jnp.e)).sum(-1)
+    log_p = jax.nn.log_softmax(dist[0])
+    return -(jnp.exp(log_p) * log_p).sum(-1)
+
+
+def sample(key: Array, dist: tuple[Array, Array], continuous: bool) -> Array:
+    if continuous:
+        mean, log_std = dist
+        return mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+    return jax.random.categorical(key, dist[0], axis=-1)
+
+
+def mode(dist: tuple[Array, Array], continuous: bool) -> Array:
+    return dist[0] if continuous else jnp.argmax(dist[0], axis=-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Functional core
+# ----------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class PPOState:
+    params: Any
+    opt_state: Any
+    obs_stats: RunningStats  # used only with ``normalize_obs``
+    return_stats: RunningStats  # used only with ``normalize_reward`` (scalar statistics)
+    key: Array
+    n_updates: Array
+
+
+@struct.dataclass
+class Rollout:
+    """T steps of N envs, time-major (T, N, ...). ``next_obs[t]`` is the true successor of ``obs[t]``:
+    the env's final observation where the episode ended at t, else ``obs[t + 1]``. Observations are
+    stored already normalised; rewards are the (normalised, if configured) training rewards."""
+
+    obs: Array
+    actions: Array
+    log_probs: Array
+    rewards: Array
+    terminated: Array
+    truncated: Array
+    next_obs: Array
+
+
+def make_network(config: PPOConfig, action_dim: int, continuous: bool) -> ActorCritic:
+    return ActorCritic(action_dim, continuous, tuple(config.hidden), config.activation, config.ortho_init,
+                       config.log_std_init)
+
+
+def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
+    """Gradient clipping and Adam's moment scaling; the (scheduled) learning rate is applied by
+    :func:`update`, so it can change between rollouts without living in the optimiser state."""
+    adam = optax.scale_by_adam(eps=config.adam_eps)
+    if config.max_grad_norm is None:
+        return adam
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
+
+
+def init(key: Array, obs_shape: tuple[int, ...], action_dim: int, continuous: bool, config: PPOConfig) -> PPOState:
+    """Fresh agent state: orthogonally initialised networks, zero Adam moments, prior statistics."""
+    init_key, state_key = jax.random.split(key)
+    params = make_network(config, action_dim, continuous).init(init_key, jnp.zeros((1, *obs_shape), jnp.float32))
+    return PPOState(
+        params=params,
+        opt_state=make_optimizer(config).init(params),
+        obs_stats=running_stats_init(obs_shape),
+        return_stats=running_stats_init(()),
+        key=state_key,
+        n_updates=jnp.int32(0),
+    )
+
+
+def act(state: PPOState, obs: Array, key: Array, *, explore: bool, config: PPOConfig, action_dim: int,
+        continuous: bool) -> tuple[Array, Array]:
+    """Actions and their log-probabilities for a batch of *raw* observations.
+
+    ``explore=True`` samples from π_θ (the behaviour policy); ``explore=False`` is the deterministic
+    evaluation policy: the most probable action (discrete) or the Gaussian mean (continuous). Actions
+    are not clipped here; clip continuous actions to the box before stepping the env.
+    """
+    if config.normalize_obs:
+        obs = normalize(state.obs_stats, obs, config.clip_obs)
+    net = make_network(config, action_dim, continuous)
+    dist = net.apply(state.params, obs, method=ActorCritic.policy)
+    action = sample(key, dist, continuous) if explore else mode(dist, continuous)
+    return action, log_prob(dist, action, continuous)
+
+
+def gae(rewards: Array, values: Array, next_values: Array, terminated: Array, truncated: Array,
+        gamma: float, gae_lambda: float) -> tuple[Array, Array]:
+    """Generalised advantage estimates and value targets (PPO eq. 11–12), time-major (T, ...).
+
+    ``next_values[t]`` = V(s_{t+1}) of the true successor of s_t (V(final_obs) where the episode was
+    truncated at t). δ_t = r_t + γ (1 − terminated_t) V(s_{t+1}) − V(s_t): a terminal state has value
+    0, a truncated one is bootstrapped. Â_t = δ_t + γλ (1 − done_t) Â_{t+1} with done = terminated or
+    truncated: the trace stops at every episode end. After the last step Â_T = 0 (the rollout
+    boundary is bootstrapped through ``next_values[T − 1]``, not cut). Returns (Â, Â + V).
+    """
+    terminated = terminated.astype(values.dtype)
+    done = jnp.maximum(terminated, truncated.astype(values.dtype))
+    deltas = rewards + gamma * (1.0 - terminated) * next_values - values
+
+    def backward(next_advantage, xs):
+        delta, done_t = xs
+        advantage = delta + gamma * gae_lambda * (1.0 - done_t) * next_advantage
+        return advantage, advantage
+
+    _, advantages = jax.lax.scan(backward, jnp.zeros_like(values[0]), (deltas, done), reverse=True)
+    return advantages, advantages + values
+
+
+def clipped_surrogate(log_ratio: Array, advantages: Array, clip_range: Array | float) -> Array:
+    """L^CLIP (PPO eq. 7): mean over samples of min(r Â, clip(r, 1 − ε, 1 + ε) Â), r = exp(log_ratio).
+
+    Its gradient with respect to the new log-probability is r Â where the unclipped term is the
+    minimum and 0 where the clipped term is (r outside [1 − ε, 1 + ε] on the side that Â favours).
+    """
+    ratio = jnp.exp(log_ratio)
+    unclipped = ratio * advantages
+    clipped = jnp.clip(ratio, 1.0 - clip_range, 1.0 + clip_range) * advantages
+    return jnp.minimum(unclipped, clipped).mean()
+
+
+class Minibatch(struct.PyTreeNode):
+    obs: Array
+    actions: Array
+    old_log_probs: Array
+    advantages: Array
+    returns: Array
+
+
+def ppo_loss(params: Any, batch: Minibatch, clip_range: Array | float, *, config: PPOConfig, action_dim: int,
+             continuous: bool) -> tuple[Array, dict[str, Array]]:
+    """The negated combined objective of PPO eq. 9 on one minibatch, and diagnostics.
+
+    loss = −L^CLIP + c_1 · mean((V_θ(s) − V^targ)²) − c_2 · mean(S[π_θ](s)), with the advantages
+    normalised over the minibatch first when ``normalize_advantage`` (std with Bessel's correction,
+    + 1e-8, as SB3 does with torch's ``std``).
+    """
+    net = make_network(config, action_dim, continuous)
+    dist, values = net.apply(params, batch.obs)
+    new_log_probs = log_prob(dist, batch.actions, continuous)
+    advantages = batch.advantages
+    if config.normalize_advantage and advantages.shape[0] > 1:
+        advantages = (advantages - advantages.mean()) / (advantages.std(ddof=1) + 1e-8)
+    log_ratio = new_log_probs - batch.old_log_probs
+    policy_objective = clipped_surrogate(log_ratio, advantages, clip_range)
+    value_loss = ((batch.returns - values) ** 2).mean()
+    entropy_mean = entropy(dist, continuous).mean()
+    loss = -policy_objective + config.vf_coef * value_loss - config.ent_coef * entropy_mean
+    ratio = jnp.exp(log_ratio)
+    diagnostics = {
+        "loss": loss,
+        "policy_loss": -policy_objective,
+        "value_loss": value_loss,
+        "entropy": entropy_mean,
+        "approx_kl": ((ratio - 1.0) - log_ratio).mean(),  # the low-variance k3 estimator, as SB3
+        "clip_fraction": (jnp.abs(ratio - 1.0) > clip_range).astype(jnp.float32).mean(),
+    }
+    return loss, diagnostics
+
+
+def update(state: PPOState, rollout: Rollout, learning_rate: Array | float, clip_range: Array | float, *,
+           config: PPOConfig, action_dim: int, continuous: bool) -> tuple[PPOState, dict[str, Array]]:
+    """The whole PPO update on one rollout (Algorithm 1's inner loop), meant to be jitted as a unit.
+
+    Values of every observation and of every true successor come from one batched critic pass with
+    the pre-update parameters; then GAE; then ``n_epochs`` passes over a fresh random permutation of
+    the N·T samples in ``batch_size`` minibatches, each one Adam step on :func:`ppo_loss`. Returns the
+    new state and the diagnostics averaged over all minibatch steps.
+    """
+    net = make_network(config, action_dim, continuous)
+    values = net.apply(state.params, rollout.obs, method=ActorCritic.value)
+    next_values = net.apply(state.params, rollout.next_obs, method=ActorCritic.value)
+    advantages, returns = gae(rollout.rewards, values, next_values, rollout.terminated, rollout.truncated,
+                              config.gamma, config.gae_lambda)
+    n = config.rollout_size
+    flat = Minibatch(
+        obs=rollout.obs.reshape(n, *rollout.obs.shape[2:]),
+        actions=rollout.actions.reshape(n, *rollout.actions.shape[2:]),
+        old_log_probs=rollout.log_probs.reshape(n),
+        advantages=advantages.reshape(n),
+        returns=returns.reshape(n),
+    )
+    optimizer = make_optimizer(config)
+    grad_fn = jax.grad(ppo_loss, has_aux=True)
+
+    def minibatch_step(carry, batch):
+        params, opt_state = carry
+        grads, diagnostics = grad_fn(params, batch, clip_range, config=config, action_dim=action_dim,
+                                     continuous=continuous)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        params = optax.apply_updates(params, jax.tree.map(lambda u: -learning_rate * u, updates))
+        return (params, opt_state), diagnostics
+
+    def epoch(carry, key):
+        order = jax.random.permutation(key, n)
+        batches = jax.tree.map(
+            lambda x: x[order].reshape(config.n_minibatches, config.batch_size, *x.shape[1:]), flat)
+        return jax.lax.scan(minibatch_step, carry, batches)
+
+    key, epoch_key = jax.random.split(state.key)
+    (params, opt_state), diagnostics = jax.lax.scan(
+        epoch, (state.params, state.opt_state), jax.random.split(epoch_key, config.n_epochs))
+    metrics = jax.tree.map(jnp.mean, diagnostics)
+    # Fraction of the returns' variance the pre-update critic explains (SB3's explained_variance).
+    metrics["explained_variance"] = 1.0 - jnp.var(returns - values) / (jnp.var(returns) + 1e-12)
+    state = state.replace(params=params, opt_state=opt_state, key=key,
+                          n_updates=state.n_updates + config.n_epochs * config.n_minibatches)
+    return state, metrics
+
+
+def schedule(initial: float, kind: str, progress_remaining: float) -> float:
+    """SB3's schedules: ``constant``, or ``linear`` from ``initial`` (progress 1) to 0 (progress 0)."""
+    return initial if kind == "constant" else initial * max(progress_remaining, 0.0)
+
+
+@functools.lru_cache(maxsize=16)
+def compiled_functions(config: PPOConfig, action_dim: int, continuous: bool) -> tuple[Any, Any, Any]:
+    """The jitted host-side calls for one (config, action space): the behaviour policy's sampler,
+    the deterministic policy and the whole-rollout update. Cached, so agents that share a config
+    (seeds of a sweep, agents loaded for evaluation) share the compiled code."""
+    net = make_network(config, action_dim, continuous)
+
+    def behaviour(params, obs, key):
+        key, sample_key = jax.random.split(key)
+        dist = net.apply(params, obs, method=ActorCritic.policy)
+        action = sample(sample_key, dist, continuous)
+        return key, action, log_prob(dist, action, continuous)
+
+    def deterministic(params, obs_stats, obs):
+        if config.normalize_obs:
+            obs = normalize(obs_stats, obs, config.clip_obs)
+        return mode(net.apply(params, obs, method=ActorCritic.policy), continuous)
+
+    def whole_update(state, rollout, lr, clip):
+        return update(state, rollout, lr, clip, config=config, action_dim=action_dim, continuous=continuous)
+
+    # Host-side policy calls take only what they need (params, not the optimiser moments): a small
+    # pytree keeps the per-step dispatch cost down.
+    return jax.jit(behaviour), jax.jit(deterministic), jax.jit(whole_update, donate_argnums=0)
+
+
+# ----------------------------------------------------------------------------------------------
+# User API
+# ----------------------------------------------------------------------------------------------
+
+
+class PPO(Agent):
+    """PPO in Stable-Baselines3's shape, trained on ``n_envs`` copies of the env.
+
+    >>> model = PPO("CartPole-v1", seed=0, config="ppo-cartpole")
+    >>> model.learn(100_000)
+    >>> action, _ = model.predict(obs, deterministic=True)
+
+    Args:
+      env: a Gymnasium env id (the training envs are built from it with
+        :func:`robustdrl.envs.make_env` and ``env_params``) with a ``Discrete`` or ``Box`` action
+        space. An env instance is accepted for prediction; training needs its registered id.
+      alpha, penalize: accepted for a uniform interface, ignored (PPO has no return distribution).
+      seed: seeds the initialisation, action sampling, minibatch order and env resets
+        (env i of the vector env is reset with ``seed + i``).
+      config: a name in :data:`CONFIGS`, a :class:`PPOConfig`, or None for the config named after the
+        env family (``ppo-acrobot`` for Acrobot, otherwise ``ppo-cartpole``).
+      **overrides: any :class:`PPOConfig` field, e.g. ``n_epochs=10``.
+
+    ``learn`` collects whole rollouts of ``n_envs × n_steps`` steps while fewer than
+    ``total_timesteps`` have been collected (SB3's rule, so the last rollout may overshoot). The
+    metrics rows' ``exploration`` column holds the policy entropy of the latest update.
+    """
+
+    algo = "ppo"
+    config_class = PPOConfig
+    named_configs = CONFIGS
+    uses_risk = False
+
+    @staticmethod
+    def default_config_name(env_id: str | None) -> str:
+        return "ppo-acrobot" if env_id and env_id.lower().startswith("acrobot") else "ppo-cartpole"
+
+    def _check_spaces(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+        if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 1:
+            raise InvalidInputError(f"PPO needs a flat Box observation space, got {observation_space}")
+        if isinstance(action_space, gym.spaces.Box):
+            if len(action_space.shape) != 1:
+                raise InvalidInputError(f"PPO needs a flat Box action space, got {action_space}")
+        elif not isinstance(action_space, gym.spaces.Discrete):
+            raise InvalidInputError(f"PPO needs a Discrete or Box action space, got {action_space}")
+
+    def _build(self) -> None:
+        config = self.config
+        self.continuous = isinstance(self.action_space, gym.spaces.Box)
+        self.action_dim = int(self.action_space.shape[0]) if self.continuous else int(self.action_space.n)
+        if self.continuous:
+            self._action_low = np.asarray(self.action_space.low, np.float32)
+            self._action_high = np.asarray(self.action_space.high, np.float32)
+        self._behaviour, self._deterministic, self._update = compiled_functions(config, self.action_dim, self.continuous)
+
+    def _init_state(self, key: Array) -> PPOState:
+        return init(key, self.obs_shape, self.action_dim, self.continuous, self.config)
+
+    def _env_actions(self, actions: np.ndarray) -> np.ndarray:
+        if self.continuous:
+            return np.clip(actions, self._action_low, self._action_high)
+        return actions
+
+    def _policy_action(self, obs: np.ndarray) -> np.ndarray:
+        actions = np.asarray(self._deterministic(self.state.params, self.state.obs_stats, obs))
+        return self._env_actions(actions)
+
+    # -- training --------------------------------------------------------------------------------
+
+    def _make_vector_env(self) -> gym.vector.SyncVectorEnv:
+        from robustdrl.envs import make_env
+
+        if self.env_id is None:
+            raise InvalidInputError("PPO trains on copies of the env and needs a registered env id, not an instance")
+        env_id, params = self.env_id, dict(self.env_params)
+        return gym.vector.SyncVectorEnv([lambda: make_env(env_id, **params) for _ in range(self.config.n_envs)],
+                                        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+    def learn(self, total_timesteps: int, progress_bar: bool = False, log_dir: str | Path | None = None,
+              checkpoint_every: int | None = None) -> PPO:
+        """Train for at least ``total_timesteps`` env steps (all envs together).
+
+        Args:
+          total_timesteps: env steps to collect (> 0); rounded up to whole rollouts.
+          progress_bar: show a progress bar (tqdm).
+          log_dir: if given, write TensorBoard events to ``log_dir/tb`` and, with ``checkpoint_every``,
+            save the run folder there every ``checkpoint_every`` steps.
+
+        Calling ``learn`` again continues the same episodes; schedules restart from their initial
+        value for every call (they run over that call's ``total_timesteps``).
+        """
+        if not isinstance(total_timesteps, int | np.integer) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
+            raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
+        if checkpoint_every is not None and (not isinstance(checkpoint_every, int | np.integer) or checkpoint_every <= 0):
+            raise InvalidInputError(f"checkpoint_every must be an integer > 0 or None, got {checkpoint_every!r}")
+        if self.env is None:
+            raise InvalidInputError("this agent has no env (loaded without one); pass env= to load() to train")
+        config = self.config
+        total_timesteps = int(total_timesteps)
+        if getattr(self, "_envs", None) is None:
+            self._envs = self._make_vector_env()
+            seed = self.seed if self.num_timesteps == 0 else self.seed + self.num_timesteps
+            raw_obs, _ = self._envs.reset(seed=seed)
+            self._raw_obs = np.asarray(raw_obs, np.float32)
+            self._reset_pending = True  # the reset obs still has to enter the running statistics
+            self._episode_returns = np.zeros(config.n_envs)
+            self._episode_lengths = np.zeros(config.n_envs, np.int64)
+            self._discounted_returns = np.zeros(config.n_envs)
+        envs = self._envs
+        writer = None
+        if log_dir is not None:
+            from tensorboardX import SummaryWriter
+
+            writer = SummaryWriter(str(Path(log_dir) / "tb"))
+        bar = None
+        if progress_bar:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=total_timesteps, desc=f"{self.algo} {self.env_id or ''}", unit="step", smoothing=0.1)
+
+        # Running statistics live on the host (float64) during the call and go back into the state
+        # before every update, so the state — and a checkpoint — always holds the current ones.
+        obs_stats = jax.tree.map(lambda x: np.asarray(x, np.float64), self.state.obs_stats)
+        return_stats = jax.tree.map(lambda x: np.asarray(x, np.float64), self.state.return_stats)
+
+        def to_policy_obs(raw: np.ndarray) -> np.ndarray:
+            if not config.normalize_obs:
+                return raw
+            return normalize(obs_stats, raw, config.clip_obs).astype(np.float32)
+
+        if self._reset_pending and config.normalize_obs:
+            obs_stats = running_stats_update(obs_stats, self._raw_obs.astype(np.float64))
+        self._reset_pending = False
+        obs = to_policy_obs(self._raw_obs)
+
+        T, N = config.n_steps, config.n_envs
+        obs_shape = self.obs_shape
+        action_shape = (N, self.action_dim) if self.continuous else (N,)
+        buf_obs = np.zeros((T, N, *obs_shape), np.float32)
+        buf_next_obs = np.zeros((T, N, *obs_shape), np.float32)
+        buf_actions = np.zeros((T, *action_shape), np.float32 if self.continuous else np.int32)
+        buf_log_probs = np.zeros((T, N), np.float32)
+        buf_rewards = np.zeros((T, N), np.float32)
+        buf_terminated = np.zeros((T, N), bool)
+        buf_truncated = np.zeros((T, N), bool)
+
+        key = jax.random.fold_in(self.state.key, 0x5EED)
+        start_step = self.num_timesteps
+        next_checkpoint = start_step + checkpoint_every if checkpoint_every else None
+        last_metrics: dict[str, float] = {}
+        started = time.perf_counter()
+        try:
+            while self.num_timesteps - start_step < total_timesteps:
+                for t in range(T):
+                    key, actions, log_probs = self._behaviour(self.state.params, obs, key)
+                    actions = np.asarray(actions)
+                    raw_next, rewards, terminated, truncated, info = envs.step(self._env_actions(actions))
+                    raw_next = np.asarray(raw_next, np.float32)
+                    rewards = np.asarray(rewards, np.float64)
+                    done = terminated | truncated
+                    self.num_timesteps += N
+
+                    true_next_raw = raw_next.copy()  # successor of obs: the final obs where an episode ended
+                    if done.any():
+                        for i in np.flatnonzero(info["_final_obs"]):
+                            true_next_raw[i] = info["final_obs"][i]
+                    if config.normalize_obs:
+                        # SB3's VecNormalize: stats see the returned obs (reset obs for ended episodes);
+                        # the final obs is normalised with them but not added.
+                        obs_stats = running_stats_update(obs_stats, raw_next.astype(np.float64))
+                    train_rewards = rewards
+                    if config.normalize_reward:
+                        self._discounted_returns = self._discounted_returns * config.gamma + rewards
+                        return_stats = running_stats_update(return_stats, self._discounted_returns)
+                        train_rewards = (rewards / np.sqrt(return_stats.var + 1e-8)).clip(-config.clip_reward,
+                                                                                         config.clip_reward)
+                        self._discounted_returns[done] = 0.0
+
+                    buf_obs[t] = obs
+                    buf_actions[t] = actions
+                    buf_log_probs[t] = np.asarray(log_probs)
+                    buf_rewards[t] = train_rewards
+                    buf_terminated[t] = terminated
+                    buf_truncated[t] = truncated
+                    next_obs = to_policy_obs(raw_next)
+                    buf_next_obs[t] = to_policy_obs(true_next_raw) if done.any() else next_obs
+                    obs = next_obs
+
+                    self._episode_returns += rewards
+                    self._episode_lengths += 1
+                    for i in np.flatnonzero(done):
+                        row = {
+                            "step": self.num_timesteps, "episode": len(self.metrics) + 1,
+                            "episode_return": float(self._episode_returns[i]),
+                            "episode_length": int(self._episode_lengths[i]),
+                            "loss": last_metrics.get("loss", float("nan")),
+                            "exploration": last_metrics.get("entropy", float("nan")),
+                            "time": round(time.perf_counter() - started, 3),
+                        }
+                        self.metrics.append(row)
+                        if writer is not None:
+                            writer.add_scalar("rollout/episode_return", row["episode_return"], self.num_timesteps)
+                            writer.add_scalar("rollout/episode_length", row["episode_length"], self.num_timesteps)
+                    self._episode_returns[done] = 0.0
+                    self._episode_lengths[done] = 0
+                self._raw_obs = raw_next
+
+                progress_remaining = 1.0 - (self.num_timesteps - start_step) / total_timesteps
+                lr = schedule(config.learning_rate, config.lr_schedule, progress_remaining)
+                clip = schedule(config.clip_range, config.clip_schedule, progress_remaining)
+                stats = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), (obs_stats, return_stats))
+                rollout = Rollout(obs=buf_obs, actions=buf_actions, log_probs=buf_log_probs, rewards=buf_rewards,
+                                  terminated=buf_terminated, truncated=buf_truncated, next_obs=buf_next_obs)
+                self.last_rollout = rollout  # numpy buffers, overwritten by the next rollout; for inspection
+                state = self.state.replace(obs_stats=stats[0], return_stats=stats[1])
+                self.state, metrics = self._update(state, rollout, jnp.float32(lr), jnp.float32(max(clip, 1e-8)))
+                last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+                if writer is not None:
+                    for k, v in last_metrics.items():
+                        writer.add_scalar(f"train/{k}", v, self.num_timesteps)
+                    writer.add_scalar("train/learning_rate", lr, self.num_timesteps)
+                    writer.add_scalar("train/clip_range", clip, self.num_timesteps)
+                if bar is not None:
+                    bar.update(min(self.num_timesteps - start_step, total_timesteps) - bar.n)
+                    if self.metrics:
+                        bar.set_postfix(ret=f"{self.metrics[-1]['episode_return']:.1f}", refresh=False)
+                if log_dir is not None and next_checkpoint is not None and self.num_timesteps >= next_checkpoint:
+                    self.save(log_dir)
+                    while next_checkpoint <= self.num_timesteps:
+                        next_checkpoint += checkpoint_every
+        finally:
+            if bar is not None:
+                bar.close()
+            if writer is not None:
+                writer.close()
+        self.last_train_metrics = last_metrics
+        jax.block_until_ready(self.state)
+        return self
+
+    def close(self) -> None:
+        """Close the training envs (they are kept between ``learn`` calls to continue episodes)."""
+        if getattr(self, "_envs", None) is not None:
+            self._envs.close()
+            self._envs = None
+
+    def value(self, obs: np.ndarray) -> np.ndarray:
+        """The critic's V(s) for a batch of raw observations."""
+        obs = jnp.asarray(obs, jnp.float32)
+        if self.config.normalize_obs:
+            obs = normalize(self.state.obs_stats, obs, self.config.clip_obs)
+        net = make_network(self.config, self.action_dim, self.continuous)
+        return np.asarray(net.apply(self.state.params, obs, method=ActorCritic.value))
+
+
+__all__ = [
+    "CONFIGS", "PPO", "ActorCritic", "Minibatch", "PPOConfig", "PPOState", "Rollout", "RunningStats", "act",
+    "clipped_surrogate", "entropy", "gae", "init", "log_prob", "normalize", "ppo_loss", "running_stats_init",
+    "running_stats_update", "schedule", "update", "compiled_functions",
+]

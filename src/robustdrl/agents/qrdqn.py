@@ -354,7 +354,10 @@ class QRDQN(OffPolicyAgent):
         )
 
     def _init_state(self, key: Array) -> QRDQNState:
-        return init(key, self.obs_shape, int(self.action_space.n), self.config, self.alpha, self.penalize)
+        # One compiled program instead of Flax's op-by-op initialisation (dozens of tiny compiles).
+        risk = risk_params(self.alpha, self.penalize)
+        fresh = jax.jit(lambda k: init(k, self.obs_shape, int(self.action_space.n), self.config))(key)
+        return fresh.replace(risk=risk)
 
     def _action_spec(self) -> tuple[tuple[int, ...], Any]:
         return (), jnp.int32
@@ -362,7 +365,11 @@ class QRDQN(OffPolicyAgent):
     # -- hooks used by the shared off-policy host loop -------------------------------------------
 
     def _exploration(self, step: int, total_timesteps: int) -> float:
-        return float(epsilon_schedule(step, total_timesteps, self.config))
+        # The same schedule as `epsilon_schedule`, in plain Python: this runs every env step, and a
+        # jnp call per step costs more than the env step itself.
+        config = self.config
+        progress = min(step / max(config.exploration_fraction * total_timesteps, 1.0), 1.0)
+        return config.exploration_initial_eps + progress * (config.exploration_final_eps - config.exploration_initial_eps)
 
     def _uses_epsilon_greedy(self) -> bool:
         return True

@@ -233,10 +233,67 @@ def plot(
     typer.echo(f"wrote {out} from {len(table)} episodes in {len(results)} file(s)")
 
 
+@app.command()
+def sweep(
+    experiment: Annotated[str, typer.Argument(help="Experiment YAML file, or a shipped name (cartpole, acrobot, hopper, ...).")],
+    out: Annotated[Path, typer.Option(help="Sweep folder, e.g. results/NAME; rerun the same command to resume.")],
+    backend: Annotated[str, typer.Option(help="local: a process pool on this machine; ray: Ray tasks.")] = "local",
+    workers: Annotated[int | None, typer.Option(help="Worker processes (local) or CPUs of a local Ray (default min(2, cores)).")] = None,
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (with --backend ray); default: a local Ray.")] = None,
+    quick: Annotated[bool, typer.Option(help="Run the file's quick: section (fewer seeds, values, steps).")] = False,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Train and evaluate every cell of an experiment; write cells/, results.csv, results.parquet.
+
+    Exit code 1 when a cell failed (see failures.csv and cells/<id>/error.txt), 2 for a bad file.
+    """
+    from robustdrl.experiments import load_experiment, run_sweep
+
+    spec = load_experiment(experiment, quick=quick)  # everything is checked before anything runs
+    summary = run_sweep(spec, out, backend=backend, workers=workers, address=address, progress=progress)
+    typer.echo(
+        f"sweep {spec.name}: {summary.cells} cells, {summary.completed} run now, {summary.skipped} already done, "
+        f"{len(summary.failures)} failed, in {summary.seconds:.1f} s; {summary.rows} rows in {out / 'results.csv'}"
+    )
+    if summary.failures:
+        for cell_id, message in summary.failures.items():
+            typer.echo(f"failed: {cell_id}: {message[:300]}", err=True)
+        raise CellsFailed(f"{len(summary.failures)} of {summary.cells} cells failed; see {out / 'failures.csv'} "
+                          "and cells/<id>/error.txt (rerun the command to retry them)")
+
+
+class CellsFailed(typer.TyperException):
+    """Some sweep cells failed: ``run`` prints the one-line message and returns exit code 1.
+
+    (A TyperException rather than ``typer.Exit(1)``: with ``standalone_mode=False`` click returns an
+    Exit's code from ``app()`` instead of raising, and ``run`` does not pass that value on.)
+    """
+
+    exit_code = 1
+
+    def format_message(self) -> str:
+        return str(self)
+
+
+@app.command()
+def report(
+    results_dir: Annotated[Path, typer.Argument(help="Sweep folder holding results.csv (and cells/), e.g. results/NAME.")],
+    out: Annotated[Path | None, typer.Option(help="Folder for the report (default RESULTS_DIR/report).")] = None,
+) -> None:
+    """Figures (PNG and PDF) and report.md: nominal, worst-case and grid-mean return, IQM and 95% CI over seeds."""
+    from robustdrl.report import make_report
+
+    folder = make_report(results_dir, out)
+    typer.echo(f"wrote {folder / 'report.md'} and its figures in {folder}")
+
+
 def run(argv: list[str] | None = None) -> int:
     """Run the command line and return its exit code: 2 with a one-line error for bad input."""
     try:
-        app(args=argv, standalone_mode=False, prog_name="robustdrl")
+        # With standalone_mode=False a command's typer.Exit(code) comes back as the return value.
+        code = app(args=argv, standalone_mode=False, prog_name="robustdrl")
+        if isinstance(code, int):
+            return code
     except InvalidInputError as exc:
         typer.echo(f"error: {exc}", err=True)
         return 2

@@ -1,0 +1,497 @@
+"""Experiment files: what a robustness study is, read from YAML and checked before anything runs.
+
+A study is a grid — envs × algorithms (with config names and overrides) × α × penalize modes ×
+seeds — where every *cell* is trained once and then evaluated on a grid of perturbed physics. The
+file is read with ``yaml.safe_load`` (no tags, no code) and validated completely up front, because
+a typo found after three hours of training costs three hours: every error names the file, the key
+path (``algos[1].alpha[0]``) and what is allowed.
+
+Format (see ``experiments/cartpole.yaml`` for a full example)::
+
+    name: cartpole                     # optional, default: the file's stem
+    description: ...                   # optional
+    envs: [CartPole-v1]
+    seeds: [0, 1, 2, 3, 4]
+    steps: 50000                       # default env steps per cell
+    evaluation:
+      param: pole_length
+      values: "0.5:2.0:16"             # start:stop:count (inclusive) or a list of numbers
+      episodes: 20                     # default 20
+      seed: 0                          # episode i starts from reset(seed + i); default 0
+    algos:
+      - algo: qrdqn
+        config: cartpole               # default: the algo's config named after the env
+        alpha: [0, 1, 3, 5, 7]         # default [0]
+        penalize: [both]               # default [both]
+      - algo: ppo                      # no distributional critic: runs once per seed,
+        config: ppo-cartpole           #   with alpha 0 and penalize none (no alpha/penalize keys)
+        steps: 100000                  # per-entry steps / seeds override the top level
+        overrides: {n_epochs: 10}      # any field of the algo's config class
+        label: ppo10                   # optional name in cell ids (default: the config name)
+    quick:                             # optional, used by --quick: a smaller version of the study
+      seeds: [0, 1]
+      steps: 30000                     # replaces every entry's steps
+      alpha: [0, 1, 3]                 # keeps only these α (entries left with none are dropped)
+      penalize: [both]                 # keeps only these modes
+      values: "0.5:2.0:8"
+      episodes: 10
+
+Algorithms without a distributional critic (``uses_risk = False``: SAC, PPO) ignore α and
+penalize, so multiplying them over the α grid would only repeat the same run: they run once per
+seed with α = 0 and penalize ``none``, and an ``alpha`` or ``penalize`` key on them is refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import numbers
+import re
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from robustdrl.errors import InvalidInputError
+
+TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick")
+ALGO_KEYS = ("algo", "config", "label", "alpha", "penalize", "steps", "seeds", "overrides")
+EVALUATION_KEYS = ("param", "values", "episodes", "seed")
+QUICK_KEYS = ("seeds", "steps", "alpha", "penalize", "values", "episodes")
+_ID_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+@dataclass(frozen=True)
+class EvaluationSpec:
+    """The robustness grid every cell is tested on: ``episodes`` episodes at each value of ``param``."""
+
+    param: str
+    values: tuple[float, ...]
+    episodes: int = 20
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """One entry of ``algos:``. ``config`` is ``None`` when the file leaves it to the env's default."""
+
+    algo: str
+    config: str | None
+    label: str | None
+    alphas: tuple[float, ...]
+    penalize: tuple[str, ...]
+    steps: int
+    seeds: tuple[int, ...]
+    overrides: dict[str, Any] = field(default_factory=dict)
+    uses_risk: bool = True
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One trained agent and its evaluation: the unit of results (one run folder, one row set)."""
+
+    env: str
+    algo: str
+    config: str
+    label: str
+    alpha: float
+    penalize: str
+    seed: int
+    steps: int
+    overrides: dict[str, Any]
+    evaluation: EvaluationSpec
+
+    @property
+    def cell_id(self) -> str:
+        """E.g. ``CartPole-v1__qrdqn__cartpole__a1__both__s0``: readable and safe as a folder name."""
+        parts = [self.env, self.algo, self.label, f"a{self.alpha:g}", self.penalize, f"s{self.seed}"]
+        return "__".join(_ID_UNSAFE.sub("-", p) for p in parts)
+
+    def to_json(self) -> dict[str, Any]:
+        data = dataclasses.asdict(self)
+        data["evaluation"]["values"] = list(self.evaluation.values)
+        data["cell_id"] = self.cell_id
+        return data
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Cell:
+        evaluation = dict(data["evaluation"])
+        evaluation["values"] = tuple(evaluation["values"])
+        fields = {k: v for k, v in data.items() if k not in ("cell_id", "evaluation")}
+        return cls(**fields, evaluation=EvaluationSpec(**evaluation))
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A validated experiment file. :meth:`cells` expands it; :meth:`to_json` is its normal form."""
+
+    name: str
+    description: str
+    envs: tuple[str, ...]
+    algos: tuple[AlgoSpec, ...]
+    evaluation: EvaluationSpec
+    source: str
+    quick: bool = False
+
+    def cells(self) -> list[Cell]:
+        """envs × algos × α × penalize × seeds, in that nesting order (the order of every table)."""
+        return [cell for env in self.envs for spec in self.algos for cell in _entry_cells(env, spec, self.evaluation)]
+
+    def to_json(self) -> dict[str, Any]:
+        """Everything that decides the results (not the file's location): compared on resume."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "quick": self.quick,
+            "envs": list(self.envs),
+            "evaluation": {**dataclasses.asdict(self.evaluation), "values": list(self.evaluation.values)},
+            "algos": [{**dataclasses.asdict(a), "alphas": list(a.alphas), "penalize": list(a.penalize),
+                       "seeds": list(a.seeds)} for a in self.algos],
+            "cells": [c.cell_id for c in self.cells()],
+        }
+
+
+def _entry_cells(env: str, spec: AlgoSpec, evaluation: EvaluationSpec) -> list[Cell]:
+    from robustdrl.agents.base import agent_class
+
+    config = spec.config or agent_class(spec.algo).default_config_name(env)
+    return [Cell(env, spec.algo, config, spec.label or config, alpha, penalize, seed, spec.steps,
+                 dict(spec.overrides), evaluation)
+            for penalize in spec.penalize for alpha in spec.alphas for seed in spec.seeds]
+
+
+# ----------------------------------------------------------------------------------------------
+# Shipped experiment files
+# ----------------------------------------------------------------------------------------------
+
+
+def shipped_experiments() -> list[str]:
+    """Names of the experiment files shipped inside the package (``cartpole``, ``hopper``, ...)."""
+    data = resources.files("robustdrl.experiments") / "data"
+    return sorted(p.name[: -len(".yaml")] for p in data.iterdir() if p.name.endswith(".yaml"))
+
+
+def find_experiment(name_or_path: str | Path) -> Path:
+    """A path to an experiment file: an existing path as given, else a shipped file by name.
+
+    Shipped files live inside the package so ``reproduce cartpole`` works after a non-editable
+    install, where the repository's ``experiments/`` folder does not exist.
+    """
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    if path.exists():
+        raise InvalidInputError(f"{path} is not a file; give an experiment YAML file or a shipped name")
+    name = path.name[: -len(".yaml")] if path.name.endswith(".yaml") else path.name
+    if str(path) in (name, f"{name}.yaml") and name in shipped_experiments():
+        resource = resources.files("robustdrl.experiments") / "data" / f"{name}.yaml"
+        return Path(str(resource))
+    raise InvalidInputError(
+        f"no experiment file {str(name_or_path)!r}; give a path or one of the shipped experiments: "
+        f"{', '.join(shipped_experiments())}"
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Validation
+# ----------------------------------------------------------------------------------------------
+
+
+class _Checker:
+    """Type checks that raise one-line errors naming the file and the key path."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, key: str, message: str) -> None:
+        where = f"{self.source}: {key}" if key else self.source
+        raise InvalidInputError(f"{where}: {message}")
+
+    def mapping(self, value: Any, key: str, allowed: tuple[str, ...], required: tuple[str, ...] = ()) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            self.fail(key, f"must be a mapping with keys {', '.join(allowed)}; got {_kind(value)}")
+        for name in value:
+            if not isinstance(name, str) or name not in allowed:
+                self.fail(_join(key, str(name)), f"unknown key; allowed here: {', '.join(allowed)}")
+        for name in required:
+            if name not in value:
+                self.fail(_join(key, name), f"is required (allowed keys here: {', '.join(allowed)})")
+        return value
+
+    def string(self, value: Any, key: str) -> str:
+        if not isinstance(value, str) or not value.strip():
+            self.fail(key, f"must be a non-empty string; got {_kind(value)}")
+        return value
+
+    def integer(self, value: Any, key: str, minimum: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+            self.fail(key, f"must be an integer >= {minimum}; got {value!r}")
+        return int(value)
+
+    def number(self, value: Any, key: str, minimum: float | None = None) -> float:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(float(value)):
+            self.fail(key, f"must be a finite number; got {value!r}")
+        if minimum is not None and float(value) < minimum:
+            self.fail(key, f"must be >= {minimum:g}; got {value!r}")
+        return float(value)
+
+    def items(self, value: Any, key: str, what: str) -> list[Any]:
+        if not isinstance(value, list):
+            self.fail(key, f"must be a list of {what}; got {_kind(value)}")
+        if not value:
+            self.fail(key, f"must not be empty (a list of {what})")
+        return value
+
+    def unique(self, values: list[Any], key: str) -> None:
+        seen = set()
+        for i, v in enumerate(values):
+            if v in seen:
+                self.fail(f"{key}[{i}]", f"repeats {v!r}; every entry must be distinct")
+            seen.add(v)
+
+    def seeds(self, value: Any, key: str) -> tuple[int, ...]:
+        seeds = [self.integer(s, f"{key}[{i}]", 0) for i, s in enumerate(self.items(value, key, "integers >= 0"))]
+        self.unique(seeds, key)
+        return tuple(seeds)
+
+    def alphas(self, value: Any, key: str) -> tuple[float, ...]:
+        items = self.items(value, key, "numbers >= 0")
+        alphas = [self.number(a, f"{key}[{i}]", 0.0) for i, a in enumerate(items)]
+        self.unique(alphas, key)
+        return tuple(alphas)
+
+    def penalize(self, value: Any, key: str) -> tuple[str, ...]:
+        from robustdrl.configs import PENALIZE_MODES
+
+        modes = []
+        for i, mode in enumerate(self.items(value, key, f"modes ({', '.join(PENALIZE_MODES)})")):
+            if mode not in PENALIZE_MODES:
+                self.fail(f"{key}[{i}]", f"must be one of {', '.join(PENALIZE_MODES)}; got {mode!r}")
+            modes.append(mode)
+        self.unique(modes, key)
+        return tuple(modes)
+
+    def values(self, value: Any, key: str) -> tuple[float, ...]:
+        from robustdrl.evaluation import parse_values
+
+        if isinstance(value, str):
+            try:
+                return tuple(parse_values(value))
+            except InvalidInputError as exc:
+                self.fail(key, str(exc))
+        items = self.items(value, key, "numbers, or a string start:stop:count")
+        values = [self.number(v, f"{key}[{i}]") for i, v in enumerate(items)]
+        self.unique(values, key)
+        return tuple(values)
+
+
+def _kind(value: Any) -> str:
+    if value is None:
+        return "nothing (null)"
+    names = {str: "a string", bool: "a boolean", int: "an integer", float: "a number", list: "a list", dict: "a mapping"}
+    return f"{names.get(type(value), type(value).__name__)} {value!r}" if not isinstance(value, dict | list) else names[type(value)]
+
+
+def _join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
+
+
+def load_experiment(path: str | Path, quick: bool = False) -> Experiment:
+    """Read and fully validate an experiment file (see the module docstring for the format).
+
+    Args:
+      path: a YAML file, or the name of a shipped experiment (:func:`shipped_experiments`).
+      quick: apply the file's ``quick:`` section (an error if it has none).
+
+    Every env is built once and every (env, algo entry, penalize mode) agent is constructed once,
+    so everything the agent classes refuse (an unknown config field, a discrete algo on a continuous
+    env, TQC with ``penalize: test``) is refused here, before any cell trains.
+    Raises :class:`InvalidInputError` naming the file and the key.
+    """
+    import yaml
+
+    file = find_experiment(path)
+    source = str(path) if Path(path).is_file() else str(file)
+    check = _Checker(source)
+    try:
+        raw = yaml.safe_load(file.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        check.fail("", f"is not valid YAML{where} ({getattr(exc, 'problem', None) or exc.__class__.__name__})")
+    except (OSError, UnicodeDecodeError) as exc:
+        check.fail("", f"cannot be read ({exc.__class__.__name__}: {exc})")
+    top = check.mapping(raw, "", TOP_KEYS, required=("envs", "seeds", "evaluation", "algos"))
+
+    name = check.string(top.get("name", file.stem), "name")
+    if _ID_UNSAFE.search(name):
+        check.fail("name", f"may hold only letters, digits, '.', '_' and '-'; got {name!r}")
+    description = top.get("description", "")
+    if not isinstance(description, str):
+        check.fail("description", f"must be a string; got {_kind(description)}")
+    envs = [check.string(e, f"envs[{i}]") for i, e in enumerate(check.items(top["envs"], "envs", "env ids"))]
+    check.unique(envs, "envs")
+    seeds = check.seeds(top["seeds"], "seeds")
+    steps = check.integer(top["steps"], "steps", 1) if "steps" in top else None
+
+    ev = check.mapping(top["evaluation"], "evaluation", EVALUATION_KEYS, required=("param", "values"))
+    param = check.string(ev["param"], "evaluation.param")
+    values = check.values(ev["values"], "evaluation.values")
+    episodes = check.integer(ev.get("episodes", 20), "evaluation.episodes", 1)
+    eval_seed = check.integer(ev.get("seed", 0), "evaluation.seed", 0)
+
+    quick_section: dict[str, Any] = {}
+    if "quick" in top:
+        quick_section = check.mapping(top["quick"], "quick", QUICK_KEYS)
+    if quick and "quick" not in top:
+        check.fail("quick", "--quick needs a quick: section in the file (allowed keys: " + ", ".join(QUICK_KEYS) + ")")
+    q_seeds = check.seeds(quick_section["seeds"], "quick.seeds") if "seeds" in quick_section else None
+    q_steps = check.integer(quick_section["steps"], "quick.steps", 1) if "steps" in quick_section else None
+    q_alpha = check.alphas(quick_section["alpha"], "quick.alpha") if "alpha" in quick_section else None
+    q_penalize = check.penalize(quick_section["penalize"], "quick.penalize") if "penalize" in quick_section else None
+    q_values = check.values(quick_section["values"], "quick.values") if "values" in quick_section else None
+    q_episodes = check.integer(quick_section["episodes"], "quick.episodes", 1) if "episodes" in quick_section else None
+
+    algos = [_algo_entry(check, entry, f"algos[{i}]", seeds, steps)
+             for i, entry in enumerate(check.items(top["algos"], "algos", "algorithm entries"))]
+
+    # Envs and the evaluation grid (full and quick) against each env's parameter space.
+    from robustdrl.envs import make_env
+
+    for i, env_id in enumerate(envs):
+        try:
+            env = make_env(env_id)
+        except InvalidInputError as exc:
+            check.fail(f"envs[{i}]", str(exc))
+        try:
+            for key, grid in (("evaluation.values", values), ("quick.values", q_values or ())):
+                if not env.family.specs:
+                    check.fail(f"envs[{i}]", f"{env_id} has no perturbable parameters to evaluate on")
+                if env.family.spec(param) is None:
+                    try:
+                        env.family.validate({param: 1.0}, env_id)
+                    except InvalidInputError as exc:
+                        check.fail("evaluation.param", str(exc))
+                for j, value in enumerate(grid):
+                    try:
+                        env.family.validate({param: value}, env_id)
+                    except InvalidInputError as exc:
+                        check.fail(f"{key}[{j}]", str(exc))
+            for j, spec in enumerate(algos):
+                _check_agent(check, spec, f"algos[{j}]", env_id, env)
+        finally:
+            env.close()
+
+    full_evaluation = EvaluationSpec(param, values, episodes, eval_seed)
+    seen: dict[str, int] = {}
+    for env_id in envs:
+        for j, spec in enumerate(algos):
+            for cell in _entry_cells(env_id, spec, full_evaluation):
+                if cell.cell_id in seen:
+                    check.fail(f"algos[{j}]", f"gives cell {cell.cell_id} a second time (also from algos[{seen[cell.cell_id]}]); "
+                               "give one of the two entries a distinct label:")
+                seen[cell.cell_id] = j
+    if quick:
+        algos = [_quick_entry(a, q_seeds, q_steps, q_alpha, q_penalize) for a in algos]
+        algos = [a for a in algos if a is not None]
+        if not algos:
+            check.fail("quick", "leaves no cell to run (its alpha/penalize lists match no algos entry)")
+        values = q_values or values
+        episodes = q_episodes or episodes
+    evaluation = EvaluationSpec(param, values, episodes, eval_seed)
+    experiment = Experiment(name, description, tuple(envs), tuple(algos), evaluation, source, quick)
+    ids = [c.cell_id for c in experiment.cells()]
+    if len(set(ids)) != len(ids):
+        check.fail("quick", "makes two algos entries give the same cells; give them distinct labels")
+
+    return experiment
+
+
+def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], steps: int | None) -> AlgoSpec:
+    from robustdrl.agents.base import agent_class
+
+    entry = check.mapping(entry, key, ALGO_KEYS, required=("algo",))
+    algo = check.string(entry["algo"], f"{key}.algo")
+    try:
+        cls = agent_class(algo)
+    except InvalidInputError as exc:
+        check.fail(f"{key}.algo", str(exc))
+    config = None
+    if "config" in entry:
+        config = check.string(entry["config"], f"{key}.config")
+        if config not in cls.named_configs:
+            check.fail(f"{key}.config", f"unknown config {config!r} for {algo}; allowed: {', '.join(sorted(cls.named_configs))}")
+    label = None
+    if "label" in entry:
+        label = check.string(entry["label"], f"{key}.label")
+        if _ID_UNSAFE.search(label) or "__" in label:
+            check.fail(f"{key}.label", f"may hold only letters, digits, '.', '_' (not '__') and '-'; got {label!r}")
+    uses_risk = bool(getattr(cls, "uses_risk", True))
+    if not uses_risk:
+        for name in ("alpha", "penalize"):
+            if name in entry:
+                check.fail(f"{key}.{name}", f"{algo} has no distributional critic and ignores {name}: it runs once per "
+                           "seed with alpha 0 and penalize none; remove the key")
+        alphas, penalize = (0.0,), ("none",)
+    else:
+        alphas = check.alphas(entry["alpha"], f"{key}.alpha") if "alpha" in entry else (0.0,)
+        penalize = check.penalize(entry["penalize"], f"{key}.penalize") if "penalize" in entry else ("both",)
+    if "steps" in entry:
+        entry_steps = check.integer(entry["steps"], f"{key}.steps", 1)
+    elif steps is None:
+        check.fail(f"{key}.steps", "is required when the file has no top-level steps:")
+    else:
+        entry_steps = steps
+    entry_seeds = check.seeds(entry["seeds"], f"{key}.seeds") if "seeds" in entry else seeds
+    overrides = entry.get("overrides", {})
+    if overrides is None:
+        overrides = {}
+    if not isinstance(overrides, dict):
+        check.fail(f"{key}.overrides", f"must be a mapping of {cls.config_class.__name__} fields to values; got {_kind(overrides)}")
+    fields = {f.name for f in dataclasses.fields(cls.config_class)}
+    for name in overrides:
+        if name not in fields:
+            check.fail(f"{key}.overrides.{name}", f"unknown {cls.config_class.__name__} field; allowed: {', '.join(sorted(fields))}")
+    try:
+        json.dumps(overrides, allow_nan=False)
+    except (TypeError, ValueError):
+        check.fail(f"{key}.overrides", "values must be plain numbers, strings, booleans, lists or null")
+    return AlgoSpec(algo, config, label, alphas, penalize, entry_steps, entry_seeds, dict(overrides), uses_risk)
+
+
+def _check_agent(check: _Checker, spec: AlgoSpec, key: str, env_id: str, env: Any) -> None:
+    """What only the agent class knows: its spaces, config field values, modes it refuses."""
+    from robustdrl.agents.base import agent_class
+    from robustdrl.configs import replace_config
+
+    cls = agent_class(spec.algo)
+    probe = cls.__new__(cls)
+    probe.env_id = env_id
+    try:
+        probe._check_spaces(env.observation_space, env.action_space)
+    except InvalidInputError as exc:
+        check.fail(f"{key}.algo", f"{spec.algo} cannot run on {env_id}: {exc}")
+    config = spec.config or cls.default_config_name(env_id)
+    try:
+        replace_config(cls.named_configs[config], spec.overrides)
+    except (InvalidInputError, TypeError, ValueError) as exc:
+        check.fail(f"{key}.overrides", f"{exc}")
+    for penalize in spec.penalize:
+        try:
+            cls(env_id, alpha=max(spec.alphas), penalize=penalize, seed=spec.seeds[0], config=config, **spec.overrides)
+        except (InvalidInputError, TypeError, ValueError) as exc:
+            check.fail(key, f"{spec.algo} on {env_id} with penalize={penalize}: {exc}")
+
+
+def _quick_entry(spec: AlgoSpec, seeds, steps, alphas, penalize) -> AlgoSpec | None:
+    keep_alphas = spec.alphas if (alphas is None or not spec.uses_risk) else tuple(a for a in spec.alphas if a in alphas)
+    keep_modes = spec.penalize if (penalize is None or not spec.uses_risk) else tuple(p for p in spec.penalize if p in penalize)
+    if not keep_alphas or not keep_modes:
+        return None
+    return dataclasses.replace(spec, alphas=keep_alphas, penalize=keep_modes,
+                               seeds=seeds if seeds is not None else spec.seeds,
+                               steps=steps if steps is not None else spec.steps)
+
+
+__all__ = ["AlgoSpec", "Cell", "EvaluationSpec", "Experiment", "find_experiment", "load_experiment", "shipped_experiments"]

@@ -1,0 +1,392 @@
+"""Run an experiment: expand its cells, group them into work units, run the units on a backend,
+and rebuild one tidy results table from the finished cell folders.
+
+Layout of ``--out`` (``results/NAME``)::
+
+    experiment.json          the normalised experiment (a rerun with a different one is refused)
+    cells/<cell_id>/         one run folder per cell: config.json, model.safetensors, metrics.csv,
+                             evaluation.csv, cell.json and the completion marker complete.json
+    cells/<cell_id>/error.txt  instead, for a cell that failed (retried on the next run)
+    results.csv, results.parquet   every finished cell's rows + cell_id, in the experiment's order
+    failures.csv             cell_id, error for the cells that failed in the latest run
+
+Why the results table is *rebuilt* from the cell folders rather than appended to: a sweep killed
+at any moment then never leaves duplicate or half-written rows, and a rerun that skips finished
+cells yields the same table as one uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import csv
+import fcntl
+import io
+import json
+import os
+import shutil
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from robustdrl.errors import InvalidInputError
+from robustdrl.experiments.spec import Cell, Experiment, load_experiment
+from robustdrl.experiments.worker import EVALUATION_FILE, STAGING_PREFIX, is_complete
+
+BACKENDS = ("local", "ray")
+EXPERIMENT_FILE = "experiment.json"
+RESULTS_CSV = "results.csv"
+RESULTS_PARQUET = "results.parquet"
+FAILURES_CSV = "failures.csv"
+LOCK_FILE = ".lock"
+REBUILD_EVERY_S = 30.0
+
+
+@dataclass
+class SweepSummary:
+    """What a sweep did: cell counts, the failures (cell_id -> one-line error) and where things are."""
+
+    out: Path
+    cells: int
+    skipped: int  # already complete before this run
+    completed: int  # finished by this run
+    failures: dict[str, str] = field(default_factory=dict)
+    seconds: float = 0.0
+    rows: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures
+
+
+# ----------------------------------------------------------------------------------------------
+# Work units
+# ----------------------------------------------------------------------------------------------
+
+
+def uses_fast_path(cell: Cell) -> bool:
+    from robustdrl.envs.native import is_native
+    from robustdrl.fastpath import FAST_ALGOS
+
+    return cell.algo in FAST_ALGOS and is_native(cell.env)
+
+
+def build_units(cells: list[Cell]) -> list[dict[str, Any]]:
+    """Deterministic work units, in the cells' order: fast-path cells grouped over seeds by
+    (env, algo, config, label, steps, overrides, α, penalize); every other cell alone.
+
+    The grouping depends only on the experiment, never on the backend or on which cells are already
+    finished, so a cell is always trained in the same vmapped batch and gives the same numbers.
+    """
+    units: list[dict[str, Any]] = []
+    groups: dict[tuple, dict[str, Any]] = {}
+    for cell in cells:
+        if uses_fast_path(cell):
+            key = (cell.env, cell.algo, cell.config, cell.label, cell.steps,
+                   json.dumps(cell.overrides, sort_keys=True), cell.alpha, cell.penalize)
+            if key not in groups:
+                groups[key] = {"kind": "fast", "cells": []}
+                units.append(groups[key])
+            groups[key]["cells"].append(cell.to_json())
+        else:
+            units.append({"kind": "host", "cells": [cell.to_json()]})
+    return units
+
+
+# ----------------------------------------------------------------------------------------------
+# Backends: each yields the statuses of every unit as it finishes
+# ----------------------------------------------------------------------------------------------
+
+
+
+def _die_with_parent(parent: int) -> None:
+    """Linux: the kernel SIGKILLs this worker when the driver dies, even by SIGKILL, so no orphan
+    keeps writing into the sweep folder behind a rerun's back."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            return
+    if os.getppid() != parent:  # the driver died before prctl took effect
+        os._exit(1)
+
+
+def _init_local_worker(counter: Any, pin: bool, parent: int) -> None:
+    from robustdrl.experiments.worker import configure_worker
+
+    _die_with_parent(parent)
+    core = None
+    if pin:
+        with counter.get_lock():
+            core = counter.value
+            counter.value += 1
+    configure_worker(core)
+
+
+def _unit_failure(unit: dict[str, Any], cells_dir: Path, message: str) -> list[dict[str, Any]]:
+    from robustdrl.experiments.worker import write_error
+
+    statuses = []
+    for cell in unit["cells"]:
+        if is_complete(cells_dir / cell["cell_id"]):
+            continue
+        write_error(cells_dir, cell["cell_id"], message + "\n")
+        statuses.append({"cell_id": cell["cell_id"], "ok": False, "error": message})
+    return statuses
+
+
+def run_local(units: list[dict[str, Any]], cells_dir: Path, workers: int) -> Iterator[list[dict[str, Any]]]:
+    """A ``spawn`` process pool of ``workers`` single-threaded XLA processes, one core each when
+    there are no more workers than cores (DESIGN.md §6)."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    from robustdrl.experiments.worker import run_unit
+
+    context = multiprocessing.get_context("spawn")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    pin = 1 < workers <= cores
+    counter = context.Value("i", 0)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_local_worker,
+                             initargs=(counter, pin, os.getpid())) as pool:
+        futures = {pool.submit(run_unit, unit, str(cells_dir)): unit for unit in units}
+        try:
+            while futures:
+                done, _ = wait(futures, return_when=FIRST_COMPLETED)
+                for future in done:
+                    unit = futures.pop(future)
+                    try:
+                        yield future.result()
+                    except BrokenProcessPool:
+                        yield _unit_failure(unit, cells_dir, "the worker process died (killed or crashed); rerun to retry")
+                    except Exception as exc:  # a unit that could not even be sent or run
+                        yield _unit_failure(unit, cells_dir, " ".join(f"{type(exc).__name__}: {exc}".split()))
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+
+
+def run_ray(units: list[dict[str, Any]], cells_dir: Path, workers: int,
+            address: str | None) -> Iterator[list[dict[str, Any]]]:
+    """The same units as Ray tasks (one CPU each), on the cluster at ``address`` or on a local Ray
+    instance with ``workers`` CPUs. On a cluster, ``--out`` must be on a filesystem every node sees
+    (cells come back as files) and every node needs robustdrl installed."""
+    try:
+        import ray
+    except ImportError:
+        raise InvalidInputError("--backend ray needs Ray: pip install 'robustdrl[ray]'") from None
+    from robustdrl.experiments.worker import WORKER_ENV, run_unit
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address:
+            ray.init(address=address, logging_level="ERROR", log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(run_unit).options(runtime_env={"env_vars": dict(WORKER_ENV)})
+        refs = {task.remote(unit, str(cells_dir)): unit for unit in units}
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                unit = refs.pop(ref)
+                try:
+                    yield ray.get(ref)
+                except Exception as exc:  # the task's worker died, or Ray could not run it
+                    yield _unit_failure(unit, cells_dir, " ".join(f"{type(exc).__name__}: {exc}".split())[:2000])
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+# ----------------------------------------------------------------------------------------------
+# Results
+# ----------------------------------------------------------------------------------------------
+
+
+def read_cell_rows(folder: Path):
+    import pandas as pd
+
+    table = pd.read_csv(folder / EVALUATION_FILE, keep_default_na=False, na_values=["", "nan", "NaN"],
+                        dtype={"env": str, "algo": str, "penalize": str, "param": str})
+    return table
+
+
+def rebuild_results(experiment: Experiment, out: Path) -> int:
+    """Write results.csv and results.parquet from the complete cell folders; returns the row count."""
+    import pandas as pd
+
+    from robustdrl import runs
+    from robustdrl.evaluation import RESULT_COLUMNS
+
+    frames = []
+    for cell in experiment.cells():
+        folder = out / "cells" / cell.cell_id
+        if is_complete(folder):
+            table = read_cell_rows(folder)
+            table["cell_id"] = cell.cell_id
+            frames.append(table[[*RESULT_COLUMNS, "cell_id"]])
+    if frames:
+        table = pd.concat(frames, ignore_index=True)
+    else:
+        table = pd.DataFrame({c: pd.Series(dtype=object) for c in [*RESULT_COLUMNS, "cell_id"]})
+    runs.atomic_write_text(out / RESULTS_CSV, table.to_csv(index=False))
+    buffer = io.BytesIO()
+    table.to_parquet(buffer, index=False)
+    runs.atomic_write_bytes(out / RESULTS_PARQUET, buffer.getvalue())
+    return len(table)
+
+
+def write_failures(out: Path, failures: dict[str, str]) -> None:
+    from robustdrl import runs
+
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["cell_id", "error"])
+    for cell_id, message in failures.items():
+        writer.writerow([cell_id, message])
+    runs.atomic_write_text(out / FAILURES_CSV, buffer.getvalue())
+
+
+# ----------------------------------------------------------------------------------------------
+# The driver
+# ----------------------------------------------------------------------------------------------
+
+
+def _prepare_out(experiment: Experiment, out: Path) -> None:
+    from robustdrl import runs
+
+    spec = json.loads(json.dumps(experiment.to_json()))
+    target = out / EXPERIMENT_FILE
+    if target.is_file():
+        try:
+            existing = json.loads(target.read_text())
+        except (OSError, ValueError):
+            raise InvalidInputError(f"--out {out}: {EXPERIMENT_FILE} is unreadable; choose another --out") from None
+        if existing != spec:
+            raise InvalidInputError(
+                f"--out {out} holds results of a different experiment ({existing.get('name')!r}"
+                f"{', quick' if existing.get('quick') else ''}); choose another --out or remove it")
+    else:
+        if any(p.name not in (LOCK_FILE, "cells") for p in out.iterdir()):
+            raise InvalidInputError(f"--out {out} is not empty and holds no {EXPERIMENT_FILE}; choose another --out")
+        runs.atomic_write_json(target, spec)
+
+
+def _discard_incomplete(experiment: Experiment, cells_dir: Path) -> None:
+    """Staging folders and cells without a valid marker come from a killed or failed run: rerun them."""
+    cells_dir.mkdir(parents=True, exist_ok=True)
+    for path in cells_dir.iterdir():
+        if path.name.startswith(STAGING_PREFIX) or (path.is_dir() and not is_complete(path)):
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def run_sweep(
+    experiment: Experiment | str | Path,
+    out: str | Path,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    quick: bool = False,
+    progress: bool = True,
+    on_unit: Callable[[list[dict[str, Any]]], None] | None = None,
+) -> SweepSummary:
+    """Train and evaluate every cell of ``experiment`` not already finished in ``out``.
+
+    Args:
+      experiment: an :class:`Experiment` or a path / shipped name for :func:`load_experiment`.
+      out: the sweep folder (created); rerunning with the same experiment resumes it.
+      backend: ``local`` (a spawn process pool) or ``ray``.
+      workers: processes (local) or CPUs of a local Ray instance; default min(2, cpu count).
+      address: a Ray cluster address (``ray`` backend only).
+      quick: with a path, load the file's ``quick:`` version.
+      progress: show a progress bar on stderr.
+      on_unit: called with the statuses of each finished unit (for callers that report progress).
+
+    Returns a :class:`SweepSummary`; failing cells are recorded there, in ``failures.csv`` and in
+    ``cells/<id>/error.txt``, never raised. Bad input raises :class:`InvalidInputError` before
+    anything is written.
+    """
+    if backend not in BACKENDS:
+        raise InvalidInputError(f"--backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if workers is None:
+        workers = min(2, cores)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InvalidInputError(f"--workers must be an integer >= 1, got {workers!r}")
+    if address is not None and backend != "ray":
+        raise InvalidInputError("--address is for --backend ray")
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise InvalidInputError("--backend ray needs Ray: pip install 'robustdrl[ray]'") from None
+    if not isinstance(experiment, Experiment):
+        experiment = load_experiment(experiment, quick=quick)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InvalidInputError(f"--out {out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+
+    started = time.perf_counter()
+    with open(out / LOCK_FILE, "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise InvalidInputError(f"--out {out} is in use by another running sweep") from None
+        _prepare_out(experiment, out)
+        cells_dir = out / "cells"
+        _discard_incomplete(experiment, cells_dir)
+        cells = experiment.cells()
+        finished = {c.cell_id for c in cells if is_complete(cells_dir / c.cell_id)}
+        units = [u for u in build_units(cells) if any(c["cell_id"] not in finished for c in u["cells"])]
+        todo = sum(1 for u in units for c in u["cells"] if c["cell_id"] not in finished)
+        summary = SweepSummary(out, len(cells), len(finished), 0)
+
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=todo, desc=f"sweep {experiment.name}", unit="cell", file=sys.stderr,
+                       dynamic_ncols=True, smoothing=0.0)
+        if units:
+            runner = (run_local(units, cells_dir, workers) if backend == "local"
+                      else run_ray(units, cells_dir, workers, address))
+            last_rebuild = time.perf_counter()
+            try:
+                for statuses in runner:
+                    for status in statuses:
+                        if status["ok"]:
+                            summary.completed += 1
+                        else:
+                            summary.failures[status["cell_id"]] = status.get("error", "failed")
+                    if bar is not None:
+                        bar.update(len(statuses))
+                        bar.set_postfix(failed=len(summary.failures), refresh=False)
+                    if on_unit is not None:
+                        on_unit(statuses)
+                    if time.perf_counter() - last_rebuild > REBUILD_EVERY_S:
+                        rebuild_results(experiment, out)
+                        last_rebuild = time.perf_counter()
+            except Exception:
+                # The backend itself broke (not a cell): keep what finished, say what happened.
+                if bar is not None:
+                    bar.close()
+                rebuild_results(experiment, out)
+                raise RuntimeError(f"the {backend} backend failed:\n{traceback.format_exc()}") from None
+        if bar is not None:
+            bar.close()
+        summary.rows = rebuild_results(experiment, out)
+        write_failures(out, summary.failures)
+        summary.seconds = time.perf_counter() - started
+    return summary
+
+
+__all__ = ["BACKENDS", "SweepSummary", "build_units", "rebuild_results", "run_local", "run_ray", "run_sweep"]

@@ -1,0 +1,162 @@
+"""What runs inside a worker process (local pool or Ray task): train and evaluate one work unit.
+
+A *unit* is one cell, or — on the fast path (a JAX-native env and an algo in
+:data:`robustdrl.fastpath.FAST_ALGOS`) — every seed of one (env, algo, config, steps, α,
+penalize) trained as one vmapped program. The driver builds units the same way for every backend,
+so a cell's rows do not depend on the backend.
+
+Units arrive as plain JSON-able dicts in memory; results go back as files. Each cell folder is
+written under a hidden staging name, its completion marker last, then renamed into place: a cell
+folder either is complete or does not exist, whenever the process dies.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+MARKER = "complete.json"
+EVALUATION_FILE = "evaluation.csv"
+CELL_FILE = "cell.json"
+ERROR_FILE = "error.txt"
+STAGING_PREFIX = ".staging-"
+
+# DESIGN.md §6: one single-threaded XLA process per core is twice the throughput of one process
+# using both cores. Set in every worker (before jax creates its backend) on every backend, so that
+# every cell runs the same XLA code whatever the backend or worker count.
+WORKER_ENV = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"}
+
+
+def configure_worker(core: int | None = None) -> None:
+    """Process setup: single-threaded XLA, optionally pinned to one CPU core."""
+    for key, value in WORKER_ENV.items():
+        os.environ[key] = value
+    if core is not None and hasattr(os, "sched_setaffinity"):
+        cores = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cores[core % len(cores)]})
+
+
+def is_complete(folder: Path) -> bool:
+    """A cell folder whose marker exists and whose evaluation table has the rows the marker says."""
+    try:
+        marker = json.loads((folder / MARKER).read_text())
+        with open(folder / EVALUATION_FILE, encoding="utf-8") as handle:
+            rows = sum(1 for _ in handle) - 1
+    except (OSError, ValueError):
+        return False
+    return isinstance(marker, dict) and marker.get("rows") == rows
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, seconds: float) -> None:
+    """Stage the run folder + evaluation rows + marker, then rename the folder into place."""
+    from robustdrl import runs
+
+    final = cells_dir / cell["cell_id"]
+    staging = Path(tempfile.mkdtemp(dir=cells_dir, prefix=f"{STAGING_PREFIX}{cell['cell_id']}-"))
+    try:
+        agent.save(staging)
+        runs.atomic_write_text(staging / EVALUATION_FILE, table.to_csv(index=False))
+        runs.atomic_write_json(staging / CELL_FILE, cell)
+        runs.atomic_write_json(staging / MARKER, {"rows": len(table), "seconds": round(seconds, 3),
+                                                   "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+        if final.exists():  # an incomplete folder (an earlier error.txt): replaced
+            shutil.rmtree(final)
+        os.rename(staging, final)
+        _fsync_dir(cells_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+
+def write_error(cells_dir: Path, cell_id: str, text: str) -> None:
+    from robustdrl import runs
+
+    folder = cells_dir / cell_id
+    if folder.exists() and is_complete(folder):
+        return
+    runs.atomic_write_text(folder / ERROR_FILE, text)
+
+
+def _host_cell(cell: dict[str, Any]):
+    from robustdrl.agents.base import agent_class
+    from robustdrl.evaluation import evaluate_robustness
+
+    cls = agent_class(cell["algo"])
+    agent = cls(cell["env"], alpha=cell["alpha"], penalize=cell["penalize"], seed=cell["seed"],
+                config=cell["config"], **cell["overrides"])
+    agent.learn(cell["steps"])
+    ev = cell["evaluation"]
+    table = evaluate_robustness(agent, cell["env"], ev["param"], list(ev["values"]), episodes=ev["episodes"], seed=ev["seed"])
+    return agent, table
+
+
+def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
+    """Train and evaluate a unit's cells; write their folders. Returns one status per cell.
+
+    Never raises for a failing cell: the error (with its traceback) goes to ``cells/<id>/error.txt``
+    and the status, so one bad cell does not stop the sweep. Cells already complete are not
+    rewritten (a unit is rerun whole after a crash so that its vmapped batch, hence its numbers,
+    stay the same).
+    """
+    cells_path = Path(cells_dir)
+    cells = unit["cells"]
+    statuses = []
+    started = time.perf_counter()
+    try:
+        if unit["kind"] == "fast":
+            from robustdrl.fastpath import evaluate_many, train_many
+
+            first = cells[0]
+            result = train_many(first["algo"], first["env"], first["config"],
+                                agents=[{"seed": c["seed"], "alpha": c["alpha"], "penalize": c["penalize"]} for c in cells],
+                                total_timesteps=first["steps"], **first["overrides"])
+            ev = first["evaluation"]
+            table = evaluate_many(result, ev["param"], list(ev["values"]), episodes=ev["episodes"], seed=ev["seed"])
+            seconds = (time.perf_counter() - started) / len(cells)
+            for index, cell in enumerate(cells):
+                if is_complete(cells_path / cell["cell_id"]):
+                    continue
+                agent = result.to_agent(index)
+                agent.config_name = cell["config"]
+                rows = table[table["seed"] == cell["seed"]].reset_index(drop=True)
+                write_cell(cells_path, cell, agent, rows, seconds)
+                statuses.append({"cell_id": cell["cell_id"], "ok": True, "seconds": seconds})
+        else:
+            (cell,) = cells
+            agent, table = _host_cell(cell)
+            seconds = time.perf_counter() - started
+            write_cell(cells_path, cell, agent, table, seconds)
+            statuses.append({"cell_id": cell["cell_id"], "ok": True, "seconds": seconds})
+    except Exception as exc:  # recorded, the sweep goes on
+        text = traceback.format_exc()
+        message = " ".join(f"{type(exc).__name__}: {exc}".split())
+        done = {s["cell_id"] for s in statuses}
+        for cell in cells:
+            if cell["cell_id"] in done or is_complete(cells_path / cell["cell_id"]):
+                continue
+            write_error(cells_path, cell["cell_id"], text)
+            statuses.append({"cell_id": cell["cell_id"], "ok": False, "error": message,
+                             "seconds": time.perf_counter() - started})
+    return statuses
+
+
+__all__ = ["MARKER", "WORKER_ENV", "configure_worker", "is_complete", "run_unit"]

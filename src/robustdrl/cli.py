@@ -287,6 +287,46 @@ def report(
     typer.echo(f"wrote {folder / 'report.md'} and its figures in {folder}")
 
 
+REPRODUCIBLE = ("cartpole", "acrobot", "hopper", "walker2d", "halfcheetah")
+# Rough single-machine cost of the full experiments on a 2-core CPU (the paper used one CPU core for
+# 3-6 hours per continuous-control run), said up front so nobody starts one by accident.
+FULL_COST = {
+    "hopper": "about 1M steps x (6 alphas + SAC) x 3 seeds of TQC/SAC: weeks on 2 cores",
+    "walker2d": "about 1M steps x (6 alphas + SAC) x 3 seeds of TQC/SAC: weeks on 2 cores",
+    "halfcheetah": "about 1M steps x (6 alphas + SAC) x 3 seeds of TQC/SAC: weeks on 2 cores",
+}
+
+
+@app.command()
+def reproduce(
+    experiment: Annotated[str, typer.Argument(help=f"One of {', '.join(REPRODUCIBLE)}.")],
+    quick: Annotated[bool, typer.Option(help="Fewer seeds, grid points and steps (minutes on a laptop).")] = False,
+    out: Annotated[Path | None, typer.Option(help="Sweep folder (default results/NAME or results/NAME-quick).")] = None,
+    backend: Annotated[str, typer.Option(help="local or ray.")] = "local",
+    workers: Annotated[int | None, typer.Option(help="Worker processes / Ray CPUs.")] = None,
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (with --backend ray).")] = None,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """The paper's experiment in one command: the shipped sweep, then its report (resumable)."""
+    from robustdrl.experiments import load_experiment, run_sweep
+    from robustdrl.report import make_report
+
+    if experiment not in REPRODUCIBLE:
+        fail(f"unknown experiment {experiment!r}; allowed: {', '.join(REPRODUCIBLE)}")
+    spec = load_experiment(experiment, quick=quick)
+    folder = out if out is not None else Path("results") / (f"{experiment}-quick" if quick else experiment)
+    if experiment in FULL_COST and not quick:
+        typer.echo(f"note: the full {experiment} experiment is {FULL_COST[experiment]}; consider "
+                   "--backend ray --address ADDR on a cluster, or --quick for a smoke run.", err=True)
+    summary = run_sweep(spec, folder, backend=backend, workers=workers, address=address, progress=progress)
+    report_folder = make_report(folder)
+    typer.echo(f"reproduce {experiment}{' --quick' if quick else ''}: {summary.cells} cells in {summary.seconds:.0f} s; "
+               f"report in {report_folder / 'report.md'}")
+    if summary.failures:
+        raise CellsFailed(f"{len(summary.failures)} of {summary.cells} cells failed; see {folder / 'failures.csv'} "
+                          "(rerun the command to retry them)")
+
+
 def run(argv: list[str] | None = None) -> int:
     """Run the command line and return its exit code: 2 with a one-line error for bad input."""
     try:

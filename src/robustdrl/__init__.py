@@ -4,7 +4,7 @@ Act on mean − α·std of a learned return distribution instead of its mean, an
 policy keeps its return when the physics change.
 """
 
-from robustdrl.agents import ALGOS, QRDQN, QRDQNConfig
+from robustdrl.agents import ALGOS, QRDQN, SAC, TQC, QRDQNConfig, SACConfig, TQCConfig
 from robustdrl.envs import make_env
 from robustdrl.errors import InvalidInputError, RunFolderError
 from robustdrl.risk import quantile_fractions, risk_adjusted_value
@@ -12,7 +12,8 @@ from robustdrl.risk import quantile_fractions, risk_adjusted_value
 __version__ = "0.1.0"
 
 __all__ = [
-    "ALGOS", "QRDQN", "InvalidInputError", "QRDQNConfig", "RunFolderError", "load", "make_env",
+    "ALGOS", "QRDQN", "SAC", "TQC", "InvalidInputError", "QRDQNConfig", "RunFolderError", "SACConfig", "TQCConfig",
+    "load", "make_env",
     "quantile_fractions", "risk_adjusted_value",
 ]
 

@@ -262,6 +262,7 @@ class OffPolicyAgent(Agent):
         raise NotImplementedError
 
     def _behaviour_action(self, obs: np.ndarray, key: jax.Array, step: int, total_timesteps: int) -> np.ndarray:
+        """Behaviour-policy actions; the step's randomness is ``fold_in(key, step)``."""
         raise NotImplementedError
 
     def _random_action(self, rng: np.random.Generator, n_envs: int) -> np.ndarray:
@@ -307,9 +308,16 @@ class OffPolicyAgent(Agent):
             bar = tqdm(total=total_timesteps, desc=f"{self.algo} {self.env_id or ''}", unit="step", smoothing=0.1)
 
         action_shape, action_dtype = self._action_spec()
-        if not hasattr(self, "_buffer"):
-            self._buffer = replay_init(min(config.buffer_size, max(total_timesteps + self.num_timesteps, 1)),
-                                       self.obs_shape, action_shape, action_dtype)
+        # The buffer holds min(buffer_size, all steps this agent will have seen); a later learn()
+        # call that needs more room grows it, keeping the transitions already stored.
+        needed = min(config.buffer_size, max(total_timesteps + self.num_timesteps, 1))
+        if not hasattr(self, "_buffer") or self._buffer.capacity < needed:
+            grown = replay_init(needed, self.obs_shape, action_shape, action_dtype)
+            if hasattr(self, "_buffer"):
+                # A buffer smaller than buffer_size has never wrapped: its first `size` rows are in order.
+                size = int(self._buffer.size)
+                grown = replay_add(grown, jax.tree.map(lambda x: x[:size], self._buffer.data))
+            self._buffer = grown
             self._add = jax.jit(replay_add, donate_argnums=0)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.num_timesteps]))
         act_key = jax.random.fold_in(jax.random.PRNGKey(self.seed), self.num_timesteps + 1)
@@ -320,6 +328,7 @@ class OffPolicyAgent(Agent):
         last_metrics: dict[str, float] = {}
         start_step = self.num_timesteps
         end = self.num_timesteps + total_timesteps
+        self._learn_span = (start_step, total_timesteps)  # for learning-rate schedules
         phase_start = self.num_timesteps
         next_checkpoint = start_step + checkpoint_every if checkpoint_every else None
         started = time.perf_counter()
@@ -334,7 +343,8 @@ class OffPolicyAgent(Agent):
                 else:
                     action = self._greedy_behaviour_action(obs[None])[0]
             else:
-                action = self._behaviour_action(obs[None], jax.random.fold_in(act_key, step), step, total_timesteps)[0]
+                # The agent derives the step's key from (act_key, step) inside its jitted policy call.
+                action = self._behaviour_action(obs[None], act_key, step, total_timesteps)[0]
             next_obs, reward, terminated, truncated, _ = env.step(self._env_action(action))
             pending["obs"].append(obs)
             pending["action"].append(action)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 
@@ -33,14 +34,14 @@ def train_ours(alpha: float, seed: int, steps: int, episodes: int, config: str) 
             "return_mean": result["mean"], "return_std": result["std"]}
 
 
-def train_peer(seed: int, steps: int, episodes: int, config: str) -> dict:
+def train_peer(seed: int, steps: int, episodes: int, config: str, torch_threads: int) -> dict:
     import numpy as np
     import torch
     from sb3_contrib import QRDQN as SB3QRDQN
 
     from robustdrl.evaluation import evaluate_policy
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(torch_threads)
     cfg = CONFIGS[config]
     model = SB3QRDQN(
         "MlpPolicy", "CartPole-v1", learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size,
@@ -56,7 +57,7 @@ def train_peer(seed: int, steps: int, episodes: int, config: str) -> dict:
     wall = time.perf_counter() - started
     result = evaluate_policy(lambda obs: np.asarray(model.predict(obs, deterministic=True)[0]), "CartPole-v1",
                              episodes=episodes, seed=10_000 + seed)
-    return {"impl": "sb3-contrib", "alpha": 0.0, "seed": seed, "wall_s": wall, "steps_per_s": steps / wall,
+    return {"impl": f"sb3-contrib/{torch_threads}t", "alpha": 0.0, "seed": seed, "wall_s": wall, "steps_per_s": steps / wall,
             "return_mean": result["mean"], "return_std": result["std"]}
 
 
@@ -69,7 +70,16 @@ def main() -> None:
     parser.add_argument("--config", default="cartpole", choices=sorted(CONFIGS))
     parser.add_argument("--peer", action="store_true", help="also run sb3-contrib's QRDQN on the same seeds")
     parser.add_argument("--json-out", help="append one JSON line per run to this file")
+    parser.add_argument("--cores", type=int, help="pin this process (both implementations) to its first N cores")
+    parser.add_argument("--torch-threads", type=int, nargs="+", default=[2],
+                        help="torch thread counts to run the peer with (one peer run each)")
     args = parser.parse_args()
+    if args.cores:
+        # Small networks on CPU: XLA's intra-op threads cost more than they give, and a pinned
+        # process avoids thread migration (measured 1.5x on CartPole's 256:256 QR-DQN, 2 cores).
+        allowed = sorted(os.sched_getaffinity(0))[: args.cores]
+        os.sched_setaffinity(0, allowed)
+        print(f"pinned to cores {allowed}", flush=True)
 
     rows = []
     for seed in args.seeds:
@@ -77,16 +87,17 @@ def main() -> None:
             rows.append(train_ours(alpha, seed, args.steps, args.episodes, args.config))
             print(json.dumps(rows[-1]), flush=True)
         if args.peer:
-            rows.append(train_peer(seed, args.steps, args.episodes, args.config))
-            print(json.dumps(rows[-1]), flush=True)
+            for threads in args.torch_threads:
+                rows.append(train_peer(seed, args.steps, args.episodes, args.config, threads))
+                print(json.dumps(rows[-1]), flush=True)
     if args.json_out:
         with open(args.json_out, "a") as handle:
             for row in rows:
                 handle.write(json.dumps(row) + "\n")
 
-    print(f"\n{'impl':<12} {'alpha':>5} {'seed':>4} {'wall s':>8} {'steps/s':>8} {'return':>14}")
+    print(f"\n{'impl':<16} {'alpha':>5} {'seed':>4} {'wall s':>8} {'steps/s':>8} {'return':>14}")
     for r in rows:
-        print(f"{r['impl']:<12} {r['alpha']:>5g} {r['seed']:>4} {r['wall_s']:>8.1f} {r['steps_per_s']:>8.0f} "
+        print(f"{r['impl']:<16} {r['alpha']:>5g} {r['seed']:>4} {r['wall_s']:>8.1f} {r['steps_per_s']:>8.0f} "
               f"{r['return_mean']:>8.1f} ± {r['return_std']:<5.1f}")
     for alpha in args.alphas:
         ours = [r for r in rows if r["impl"] == "robustdrl" and r["alpha"] == alpha]
@@ -95,10 +106,11 @@ def main() -> None:
               f"median wall {statistics.median(r['wall_s'] for r in ours):.1f} s")
     if args.peer:
         for seed in args.seeds:
-            peer = next(r for r in rows if r["impl"] == "sb3-contrib" and r["seed"] == seed)
+            peers = [r for r in rows if r["impl"].startswith("sb3-contrib") and r["seed"] == seed]
+            peer = min(peers, key=lambda r: r["wall_s"])  # the peer's best thread setting
             for r in rows:
                 if r["impl"] == "robustdrl" and r["seed"] == seed:
-                    print(f"seed {seed} alpha={r['alpha']:g}: sb3-contrib {peer['wall_s']:.1f} s / robustdrl "
+                    print(f"seed {seed} alpha={r['alpha']:g}: {peer['impl']} (fastest peer) {peer['wall_s']:.1f} s / robustdrl "
                           f"{r['wall_s']:.1f} s = {peer['wall_s'] / r['wall_s']:.2f}x faster")
 
 

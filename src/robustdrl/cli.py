@@ -71,6 +71,8 @@ def train(
     backend: Annotated[str, typer.Option(
         help="auto: the fully jitted JAX loop when the env is JAX-native and the algo supports it, else the "
              "Gymnasium host loop; jax; gymnasium.")] = "auto",
+    cores: Annotated[int | None, typer.Option(
+        help="Pin training to this many CPU cores (small networks train ~1.5x faster on one pinned core).")] = None,
 ) -> None:
     """Train an agent and write its run folder (config.json, model.safetensors, metrics.csv, tb/)."""
     from robustdrl import runs
@@ -89,6 +91,14 @@ def train(
     from robustdrl.envs.native import is_native
     from robustdrl.fastpath import FAST_ALGOS, train_many
 
+    if cores is not None:
+        import os
+
+        allowed = sorted(os.sched_getaffinity(0))
+        if not 1 <= cores <= len(allowed):
+            fail(f"--cores must be between 1 and {len(allowed)} (the cores this process may use), got {cores}")
+        # Before the first JAX computation, so XLA's thread pool is created on the pinned cores.
+        os.sched_setaffinity(0, allowed[:cores])
     if backend not in ("auto", "jax", "gymnasium"):
         fail(f"--backend must be auto, jax or gymnasium; got {backend!r}")
     agent_cls = agent_class(algo)

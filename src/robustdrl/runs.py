@@ -71,7 +71,7 @@ def atomic_write_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]],
     atomic_write_text(path, buffer.getvalue())
 
 
-PACKAGES = ("robustdrl", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "gymnax", "mujoco", "safetensors")
+PACKAGES = ("robustdrl", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "mujoco", "safetensors")
 
 
 def library_versions() -> dict[str, str]:

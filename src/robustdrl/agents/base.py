@@ -224,6 +224,19 @@ class Agent:
         agent.num_timesteps = int(info.get("num_timesteps", 0))
         return agent
 
+    def _open_logging(self, total_timesteps: int, progress_bar: bool, log_dir: str | Path | None):
+        """TensorBoard writer (``log_dir/tb``) and tqdm bar for a ``learn`` call; either may be None."""
+        writer = bar = None
+        if log_dir is not None:
+            from tensorboardX import SummaryWriter
+
+            writer = SummaryWriter(str(Path(log_dir) / "tb"))
+        if progress_bar:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=total_timesteps, desc=f"{self.algo} {self.env_id or ''}", unit="step", smoothing=0.1)
+        return writer, bar
+
     # -- evaluation ------------------------------------------------------------------------------
 
     def evaluate(self, episodes: int = 20, seed: int = 0, env_id: str | None = None) -> dict[str, Any]:
@@ -296,16 +309,7 @@ class OffPolicyAgent(Agent):
             raise InvalidInputError("this agent has no env (loaded without one); pass env= to load() to train")
         config = self.config
         env = self.env
-        writer = None
-        if log_dir is not None:
-            from tensorboardX import SummaryWriter
-
-            writer = SummaryWriter(str(Path(log_dir) / "tb"))
-        bar = None
-        if progress_bar:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=total_timesteps, desc=f"{self.algo} {self.env_id or ''}", unit="step", smoothing=0.1)
+        writer, bar = self._open_logging(total_timesteps, progress_bar, log_dir)
 
         action_shape, action_dtype = self._action_spec()
         # The buffer holds min(buffer_size, all steps this agent will have seen); a later learn()

@@ -616,16 +616,7 @@ class PPO(Agent):
             self._episode_lengths = np.zeros(config.n_envs, np.int64)
             self._discounted_returns = np.zeros(config.n_envs)
         envs = self._envs
-        writer = None
-        if log_dir is not None:
-            from tensorboardX import SummaryWriter
-
-            writer = SummaryWriter(str(Path(log_dir) / "tb"))
-        bar = None
-        if progress_bar:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=total_timesteps, desc=f"{self.algo} {self.env_id or ''}", unit="step", smoothing=0.1)
+        writer, bar = self._open_logging(total_timesteps, progress_bar, log_dir)
 
         # Running statistics live on the host (float64) during the call and go back into the state
         # before every update, so the state — and a checkpoint — always holds the current ones.

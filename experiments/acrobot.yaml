@@ -10,6 +10,8 @@ evaluation:
   values: "0.5:2.0:16"
   episodes: 20
 algos:
+  - algo: ppo
+    config: ppo-acrobot
   - algo: qrdqn
     config: acrobot
     alpha: [0, 0.5, 1, 2, 3]
@@ -18,8 +20,6 @@ algos:
     config: acrobot
     alpha: [1, 2]
     penalize: [train, test]
-  - algo: ppo
-    config: ppo-acrobot
 quick:
   seeds: [0, 1]
   steps: 30000

@@ -11,6 +11,9 @@ evaluation:
   values: "0.5:2.0:16"          # 0.5, 0.6, ..., 2.0 m; the agents train at 1.0
   episodes: 20
 algos:
+  - algo: ppo                   # no distributional critic: once per seed, alpha 0, penalize none
+    config: ppo-cartpole
+    steps: 100000
   - algo: qrdqn
     config: cartpole
     alpha: [0, 1, 3, 5, 7]
@@ -19,9 +22,6 @@ algos:
     config: cartpole
     alpha: [1, 3]
     penalize: [train, test]     # the ablation (appendix C)
-  - algo: ppo                   # no distributional critic: once per seed, alpha 0, penalize none
-    config: ppo-cartpole
-    steps: 100000
 quick:                          # --quick: a few minutes on 2 cores
   seeds: [0, 1]
   steps: 30000

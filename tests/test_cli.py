@@ -117,3 +117,21 @@ def test_evaluate_bad_runs(trained_run, tmp_path, capsys):
 def test_unknown_option_is_one_line(capsys):
     assert run(["train", "--bogus"]) == 2
     one_line_error(capsys)
+
+
+def test_backend_jax_trains_ppo_on_the_fast_path(tmp_path, capsys):
+    out = tmp_path / "ppo"
+    args = ["train", "--algo", "ppo", "--env", "CartPole-v1", "--steps", "64", "--backend", "jax", "--out", str(out),
+            "--no-progress", "--set", "n_envs=4", "--set", "n_steps=16", "--set", "n_epochs=1",
+            "--set", "batch_size=32", "--set", "hidden=[16]"]
+    assert run(args) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["algo"] == "ppo" and config["num_timesteps"] == 64 and config["config"]["n_envs"] == 4
+    assert run(["evaluate", str(out), "--episodes", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 2
+
+
+def test_backend_jax_needs_a_native_env(tmp_path, capsys):
+    out = tmp_path / "h"
+    assert run(["train", "--algo", "tqc", "--env", "Hopper-v5", "--backend", "jax", "--steps", "10", "--out", str(out)]) == 2
+    assert "JAX-native" in one_line_error(capsys) and not out.exists()

@@ -76,3 +76,87 @@ def test_bad_inputs():
         train_many("qrdqn", "CartPole-v1", total_timesteps=10, **TINY)
     with pytest.raises(InvalidInputError, match="discrete"):
         train_many("qrdqn", "Pendulum-v1", total_timesteps=100)
+
+
+# -- TQC, SAC and PPO on the fast path (same agent code as their host loops) --------------------
+
+SAC_TINY = dict(actor_hidden=(16,), critic_hidden=(16,), learning_starts=40, batch_size=16, buffer_size=500)
+
+
+@pytest.fixture(scope="module")
+def tqc_sweep():
+    return train_many("tqc", "Pendulum-v1", "tqc-default", seeds=[0, 1], alphas=[0.0, 1.0], total_timesteps=120,
+                      n_quantiles=5, drop_per_critic=1, **SAC_TINY)
+
+
+def test_tqc_fast_path_trains_every_agent_on_the_host_schedule(tqc_sweep):
+    assert [(a["seed"], a["alpha"]) for a in tqc_sweep.agents] == [(0, 0.0), (1, 0.0), (0, 1.0), (1, 1.0)]
+    # train_freq 1: one phase per env step; phases ending after learning_starts train (one update each)
+    assert tqc_sweep.curve_returns.shape == (4, 120)
+    assert np.asarray(tqc_sweep.states.n_updates).tolist() == [120 - 40] * 4
+    np.testing.assert_array_equal(np.asarray(tqc_sweep.states.alpha), [0.0, 0.0, 1.0, 1.0])
+    assert tqc_sweep.curve_episodes.sum(axis=1).tolist() == [0] * 4  # Pendulum episodes last 200 steps
+    # same seed, different α: identical until the first update, so identical random warm-up, different actors
+    first, penalised = tqc_sweep.state(0), tqc_sweep.state(2)
+    assert not np.array_equal(np.asarray(jax.tree.leaves(first.actor_params)[0]),
+                              np.asarray(jax.tree.leaves(penalised.actor_params)[0]))
+
+
+def test_tqc_fast_path_agent_predicts_as_the_fast_path_evaluates(tqc_sweep):
+    from robustdrl.envs.native import make_native
+    from robustdrl.fastpath import _policy
+
+    agent = tqc_sweep.to_agent(3)
+    assert (agent.algo, agent.alpha, agent.seed) == ("tqc", 1.0, 1)
+    obs = np.random.default_rng(1).normal(size=(8, 3)).astype(np.float32)
+    policy = _policy("tqc", make_native("Pendulum-v1"), tqc_sweep.config)
+    native = np.stack([np.asarray(policy(tqc_sweep.state(3), o)) for o in obs])
+    np.testing.assert_allclose(agent.predict(obs)[0], native, rtol=1e-5, atol=1e-5)
+    assert np.all(np.abs(native) <= 2.0)  # the env's torque box
+    table = evaluate_many(tqc_sweep, "mass", [0.5, 1.0], episodes=2)
+    assert list(table.columns) == RESULT_COLUMNS and len(table) == 4 * 2 * 2
+    assert table["length"].eq(200).all() and table["return"].lt(0).all()
+
+
+def test_sac_fast_path_and_its_bad_inputs():
+    result = train_many("sac", "Pendulum-v1", "sac-default", seeds=[0], total_timesteps=60, **SAC_TINY)
+    assert result.agents == [{"seed": 0, "alpha": 0.0, "penalize": "none"}]
+    assert int(np.asarray(result.states.n_updates)[0]) == 20
+    assert result.to_agent(0).algo == "sac"
+    with pytest.raises(InvalidInputError, match="alphas must be"):
+        train_many("sac", "Pendulum-v1", alphas=[1.0], total_timesteps=60, **SAC_TINY)
+    with pytest.raises(InvalidInputError, match="continuous"):
+        train_many("tqc", "CartPole-v1", total_timesteps=60)
+
+
+PPO_TINY = dict(n_envs=4, n_steps=16, n_epochs=2, batch_size=32, hidden=(16,))
+
+
+def test_ppo_fast_path_rollouts_updates_and_statistics():
+    result = train_many("ppo", "Acrobot-v1", "ppo-acrobot", seeds=[0, 1], total_timesteps=100, **PPO_TINY)
+    # ceil(100 / 64) = 2 whole rollouts, each 2 epochs × 2 minibatches
+    assert list(result.curve_steps) == [64, 128]
+    assert np.asarray(result.states.n_updates).tolist() == [8, 8]
+    # ppo-acrobot normalises observations: the statistics saw the reset obs and every returned obs
+    counts = np.asarray(result.states.obs_stats.count)
+    np.testing.assert_allclose(counts, 1e-4 + 4 * (1 + 2 * 16), rtol=1e-6)
+    assert result.agents[0]["penalize"] == "none"
+    agent = result.to_agent(1)
+    obs = np.random.default_rng(2).normal(size=(6, 6)).astype(np.float32)
+    from robustdrl.envs.native import make_native
+    from robustdrl.fastpath import _policy
+
+    policy = _policy("ppo", make_native("Acrobot-v1"), result.config)
+    native = np.stack([np.asarray(policy(result.state(1), o)) for o in obs])
+    np.testing.assert_array_equal(agent.predict(obs)[0], native)
+    table = evaluate_many(result, "link_length_1", [1.0], episodes=2)
+    assert len(table) == 2 * 2 and table["return"].between(-500, 0).all()
+
+
+def test_ppo_fast_path_same_seed_same_numbers_on_cartpole():
+    a = train_many("ppo", "CartPole-v1", "ppo-cartpole", seeds=[3], total_timesteps=64, **PPO_TINY)
+    b = train_many("ppo", "CartPole-v1", "ppo-cartpole", seeds=[3], total_timesteps=64, **PPO_TINY)
+    for x, y in zip(jax.tree.leaves(a.states), jax.tree.leaves(b.states), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    finished = a.curve_returns[~np.isnan(a.curve_returns)]
+    assert finished.size > 0 and finished.min() >= 8

@@ -69,8 +69,9 @@ def train(
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
     checkpoint_every: Annotated[int, typer.Option(help="Save the run folder every N steps (0: only at the end).")] = 0,
     backend: Annotated[str, typer.Option(
-        help="auto: the fully jitted JAX loop when the env is JAX-native and the algo supports it, else the "
-             "Gymnasium host loop; jax; gymnasium.")] = "auto",
+        help="auto: the fully jitted JAX loop for qrdqn on a JAX-native env (CartPole, Acrobot), else the "
+             "Gymnasium host loop; jax: the jitted loop (qrdqn, tqc, sac, ppo on CartPole, Acrobot, Pendulum); "
+             "gymnasium.")] = "auto",
     cores: Annotated[int | None, typer.Option(
         help="Pin training to this many CPU cores (small networks train ~1.5x faster on one pinned core).")] = None,
 ) -> None:
@@ -89,7 +90,7 @@ def train(
     if runs.is_run_folder(out) and not overwrite:
         fail(f"--out {out} already holds a run; pass --overwrite to replace it")
     from robustdrl.envs.native import is_native
-    from robustdrl.fastpath import FAST_ALGOS, train_many
+    from robustdrl.fastpath import AUTO_FAST_ALGOS, FAST_ALGOS, train_many
 
     if cores is not None:
         import os
@@ -110,7 +111,7 @@ def train(
     if backend == "jax" and not fast_ok:
         fail(f"--backend jax needs a JAX-native env ({', '.join(sorted(['CartPole-v1', 'Acrobot-v1', 'Pendulum-v1']))}) "
              f"and an algo in {', '.join(FAST_ALGOS)}; got {algo} on {env}")
-    use_jax = backend == "jax" or (backend == "auto" and fast_ok)
+    use_jax = backend == "jax" or (backend == "auto" and fast_ok and algo in AUTO_FAST_ALGOS)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.training-"))
     try:
@@ -158,7 +159,7 @@ def write_tensorboard(folder: Path, metrics: list[dict[str, Any]]) -> None:
 
 @app.command()
 def evaluate(
-    run: Annotated[str, typer.Argument(help="Run folder.")],
+    run: Annotated[str, typer.Argument(help="Run folder, or a shipped model pretrained:NAME (see `robustdrl pretrained`).")],
     episodes: Annotated[int, typer.Option(help="Episodes per value (>= 1).")] = 20,
     seed: Annotated[int, typer.Option(help="Seed of the first episode; episode i uses seed + i.")] = 0,
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
@@ -195,7 +196,12 @@ def evaluate(
         fail(f"{run} does not record an env id")
     # Every name and value is checked before an episode runs; the table is written only when complete.
     table = evaluate_robustness(agent, agent.env_id, param, grid, episodes=episodes, seed=seed)
-    target = out if out is not None else Path(run) / "evaluation" / f"{param}.csv"
+    if out is not None:
+        target = out
+    elif run.startswith("pretrained:"):  # not inside the package: a file in the working directory
+        target = Path("evaluation") / f"{run.removeprefix('pretrained:').replace('/', '-')}-{param}.csv"
+    else:
+        target = Path(run) / "evaluation" / f"{param}.csv"
     atomic_write_text(target, table.to_csv(index=False))
     summary = summarize(table)
     curves = summarize_curves(table)
@@ -229,7 +235,7 @@ def params(env_id: Annotated[str, typer.Argument(help="Env id, e.g. CartPole-v1.
 
 @app.command()
 def plot(
-    results: Annotated[list[Path], typer.Argument(help="Tidy results CSV file(s) from evaluate --param.")],
+    results: Annotated[list[Path], typer.Argument(help="Tidy results CSV file(s) from evaluate --param, or pretrained:NAME.")],
     out: Annotated[Path, typer.Option(help="Figure file (.png or .pdf).")] = Path("robustness.png"),
     normalize: Annotated[bool, typer.Option(help="Divide each curve by its maximum (the paper's normalised figures).")] = False,
 ) -> None:
@@ -241,6 +247,31 @@ def plot(
     table = read_results(results)
     plot_robustness(table, out, normalize=normalize)
     typer.echo(f"wrote {out} from {len(table)} episodes in {len(results)} file(s)")
+
+
+@app.command()
+def pretrained(
+    experiment: Annotated[str | None, typer.Argument(help="Only this experiment's models (cartpole, acrobot).")] = None,
+    json_: Annotated[bool, typer.Option("--json", help="Print one JSON object per model.")] = False,
+) -> None:
+    """List the shipped pretrained models with their nominal returns (use them as pretrained:NAME)."""
+    from robustdrl.pretrained import list_pretrained, pretrained_info
+
+    names = list_pretrained(experiment)
+    if experiment is not None and not names:
+        fail(f"no pretrained models for experiment {experiment!r}; shipped: "
+             f"{', '.join(sorted({n.split('/')[0] for n in list_pretrained()}))}")
+    for name in names:
+        entry = pretrained_info(name)
+        run, nominal = entry["run"], entry["nominal"]
+        if json_:
+            typer.echo(json.dumps({"name": f"pretrained:{name}", "algo": run["algo"], "env": run["env_id"],
+                                   "alpha": run["alpha"], "penalize": run["penalize"], "seed": run["seed"],
+                                   "steps": run["num_timesteps"], "nominal": nominal}))
+        else:
+            low, high = nominal["ci95"]
+            typer.echo(f"pretrained:{name:<28} {run['env_id']:<12} nominal return {nominal['mean']:8.2f} "
+                       f"[{low:.2f}, {high:.2f}] over {nominal['episodes']} episodes")
 
 
 @app.command()

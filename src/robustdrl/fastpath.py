@@ -1,22 +1,29 @@
 """The fast path: whole training runs as one XLA program on JAX-native envs, vmapped over agents.
 
-``train_many`` compiles env steps, replay, ε-greedy exploration and every training phase of a run
+``train_many`` compiles env steps, replay (or rollouts), exploration and every update of a run
 into a single jitted function and vmaps it over seeds × α × penalize modes, so a sweep costs one
 compilation and runs as batched matmuls. ``evaluate_many`` runs agents × parameter values ×
 episodes in one program and returns the same tidy table as the Gymnasium evaluation.
 
-Both paths run the same agent code: the loop below calls :func:`robustdrl.agents.qrdqn.act` and
-:func:`robustdrl.agents.qrdqn.train_phase`, exactly the functions the Gymnasium host loop calls.
-The schedule is the host loop's too: ``train_freq`` env steps, then (once past ``learning_starts``)
-``gradient_steps`` updates, with the pending target updates of the window applied first.
+Both paths run the same agent code: the loops below call each algorithm's own functional core —
+:func:`robustdrl.agents.qrdqn.act` and :func:`~robustdrl.agents.qrdqn.train_phase`,
+:func:`robustdrl.agents.tqc.sample_action` and :func:`~robustdrl.agents.tqc.train_phase` (TQC and
+SAC), :func:`robustdrl.agents.ppo.update` — exactly the functions the Gymnasium host loops call.
+Only the env (JAX-native instead of Gymnasium) and the bookkeeping around it differ.
+
+Off-policy schedule (QR-DQN, TQC, SAC), as the host loop: ``train_freq`` env steps, then (once
+past ``learning_starts``) ``gradient_steps`` updates; random actions before ``learning_starts``.
 Transitions collected after the last training phase cannot influence the agent, so a run of T
-steps collects ``(T // train_freq) * train_freq`` of them.
+steps collects ``(T // train_freq) * train_freq`` of them. PPO, as its host loop: whole rollouts of
+``n_envs × n_steps`` steps while fewer than T were collected, running observation/return
+statistics updated at every step, linear schedules over the run.
 """
 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,13 +31,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robustdrl.agents import qrdqn
+from robustdrl.agents import ppo, qrdqn, tqc
 from robustdrl.configs import check_alpha, check_penalize
 from robustdrl.envs.native import NativeEnv, make_native
 from robustdrl.errors import InvalidInputError
 from robustdrl.replay import Transition, replay_add, replay_init
 
-FAST_ALGOS = ("qrdqn",)
+FAST_ALGOS = ("qrdqn", "tqc", "sac", "ppo")
+# Where ``--backend auto`` and sweeps take the fast path. TQC, SAC and PPO run on it through
+# ``train_many`` and ``train --backend jax``; auto keeps their host loops so that the shipped
+# experiments' PPO cells (README results, pretrained models) are what ``reproduce`` recomputes.
+AUTO_FAST_ALGOS = ("qrdqn",)
 
 
 @dataclass
@@ -44,7 +55,7 @@ class SweepResult:
     total_timesteps: int
     agents: list[dict[str, Any]]  # [{"seed", "alpha", "penalize"}], in stacking order
     states: Any  # pytree with a leading agent axis
-    curve_steps: np.ndarray  # (n_phases,) env step at the end of each phase
+    curve_steps: np.ndarray  # (n_phases,) env step at the end of each phase (rollout for PPO)
     curve_returns: np.ndarray  # (n_agents, n_phases) mean return of episodes ending in the phase (NaN if none)
     curve_episodes: np.ndarray  # (n_agents, n_phases) episodes ending in the phase
 
@@ -52,11 +63,12 @@ class SweepResult:
         return jax.tree.map(lambda x: x[index], self.states)
 
     def to_agent(self, index: int):
-        """Agent ``index`` as a :class:`robustdrl.agents.qrdqn.QRDQN`, ready to save or evaluate."""
-        from robustdrl.agents.qrdqn import QRDQN
+        """Agent ``index`` as an instance of its algorithm's class, ready to save or evaluate."""
+        from robustdrl.agents.base import agent_class
 
         spec = self.agents[index]
-        agent = QRDQN(self.env_id, alpha=spec["alpha"], penalize=spec["penalize"], seed=spec["seed"], config=self.config)
+        agent = agent_class(self.algo)(self.env_id, alpha=spec["alpha"], penalize=spec["penalize"],
+                                       seed=spec["seed"], config=self.config)
         agent.config_name = self.config_name
         agent.state = self.state(index)
         agent.num_timesteps = int(self.curve_steps[-1]) if len(self.curve_steps) else 0
@@ -71,34 +83,96 @@ class SweepResult:
         return agent
 
 
-def _qrdqn_run(env: NativeEnv, config: qrdqn.QRDQNConfig, total_timesteps: int):
-    """A pure function (key, α_train, α_test, physics) -> (final state, curve) for one agent."""
+# ----------------------------------------------------------------------------------------------
+# Per-algorithm pieces: initial state, behaviour action, training phase, evaluation policy
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OffPolicyPieces:
+    """What the shared off-policy loop needs from one algorithm (all pure functions)."""
+
+    init: Callable[[jax.Array, jax.Array, jax.Array], Any]  # (key, α_train, α_test) -> state
+    behaviour: Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]  # (state, obs, key, step) -> stored action
+    train: Callable[[Any, Any, jax.Array, jax.Array], Any]  # (state, buffer, phase start, phase end) -> state
+    to_env: Callable[[jax.Array], jax.Array]  # stored action -> env action
+    action_shape: tuple[int, ...]
+    action_dtype: Any
+    train_freq: int
+    learning_starts: int
+    buffer_size: int
+
+
+def _box(env: NativeEnv) -> tuple[float, float]:
+    return float(env.action_low), float(env.action_high)
+
+
+def _qrdqn_pieces(env: NativeEnv, config: qrdqn.QRDQNConfig, total_timesteps: int) -> OffPolicyPieces:
     n_actions = env.n_actions
-    freq = config.train_freq
-    n_updates = config.updates_per_phase
+    interval = config.target_update_interval
+
+    def init(key, alpha_train, alpha_test):
+        state = qrdqn.init(key, (env.obs_dim,), n_actions, config)
+        return state.replace(risk=qrdqn.RiskParams(alpha_train=alpha_train, alpha_test=alpha_test))
+
+    def behaviour(state, obs, key, step):
+        epsilon = jnp.where(step < config.learning_starts, 1.0, qrdqn.epsilon_schedule(step, total_timesteps, config))
+        return qrdqn.act(state, obs[None], key, explore=True, epsilon=epsilon, config=config, n_actions=n_actions)[0]
+
+    def train(state, buffer, start, end):
+        n_target = end // interval - start // interval  # target-update events at steps in (start, end]
+        state, _ = qrdqn.train_phase(state, buffer, n_target.astype(jnp.int32), n_updates=config.updates_per_phase,
+                                     config=config, n_actions=n_actions)
+        return state
+
+    return OffPolicyPieces(init, behaviour, train, lambda a: a, (), jnp.int32, config.train_freq,
+                           config.learning_starts, config.buffer_size)
+
+
+def _soft_actor_critic_pieces(env: NativeEnv, config: Any, head: tqc.CriticHead, total_timesteps: int) -> OffPolicyPieces:
+    action_dim = env.action_dim
+    low, high = _box(env)
+
+    def init(key, alpha_train, alpha_test):
+        return tqc.init(key, env.obs_dim, action_dim, config, head, alpha=alpha_train)
+
+    def behaviour(state, obs, key, step):
+        random_key, sample_key = jax.random.split(key)
+        uniform = jax.random.uniform(random_key, (action_dim,), jnp.float32, -1.0, 1.0)
+        sampled = tqc.sample_action(state.actor_params, obs[None], sample_key, config=config, action_dim=action_dim)[0][0]
+        return jnp.where(step < config.learning_starts, uniform, sampled)
+
+    def train(state, buffer, start, end):
+        progress = 1.0 - end.astype(jnp.float32) / total_timesteps  # the host loop's progress_remaining
+        state, _ = tqc.train_phase(state, buffer, progress, n_updates=config.updates_per_phase, config=config,
+                                   head=head, action_dim=action_dim)
+        return state
+
+    return OffPolicyPieces(init, behaviour, train, lambda a: low + 0.5 * (a + 1.0) * (high - low), (action_dim,),
+                           jnp.float32, config.train_freq, config.learning_starts, config.buffer_size)
+
+
+def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: int):
+    """A pure function (key, α_train, α_test, physics) -> (final state, curve) for one agent."""
+    freq = pieces.train_freq
     n_phases = total_timesteps // freq
     if n_phases < 1:
         raise InvalidInputError(f"total_timesteps {total_timesteps} is less than one train_freq ({freq})")
     # Phase p (1-based) ends at env step p·freq; it trains iff p·freq > learning_starts.
-    warm_phases = min(config.learning_starts // freq, n_phases)
-    capacity = min(config.buffer_size, n_phases * freq)
-    interval = config.target_update_interval
+    warm_phases = min(pieces.learning_starts // freq, n_phases)
+    capacity = min(pieces.buffer_size, n_phases * freq)
 
     def run(key, alpha_train, alpha_test, physics):
         init_key, env_key, loop_key = jax.random.split(key, 3)
-        state = qrdqn.init(init_key, (env.obs_dim,), n_actions, config)
-        state = state.replace(risk=qrdqn.RiskParams(alpha_train=alpha_train, alpha_test=alpha_test))
-        buffer = replay_init(capacity, (env.obs_dim,), (), jnp.int32)
+        state = pieces.init(init_key, alpha_train, alpha_test)
+        buffer = replay_init(capacity, (env.obs_dim,), pieces.action_shape, pieces.action_dtype)
         env_state, obs = env.reset(env_key, physics)
 
         def env_step(carry, _):
             state, env_state, obs, episode_return, key, step = carry
             key, act_key, reset_key = jax.random.split(key, 3)
-            epsilon = jnp.where(step < config.learning_starts, 1.0,
-                                qrdqn.epsilon_schedule(step, total_timesteps, config))
-            action = qrdqn.act(state, obs[None], act_key, explore=True, epsilon=epsilon,
-                               config=config, n_actions=n_actions)[0]
-            next_state, next_obs, reward, terminated, truncated = env.step(env_state, action, physics)
+            action = pieces.behaviour(state, obs, act_key, step)
+            next_state, next_obs, reward, terminated, truncated = env.step(env_state, pieces.to_env(action), physics)
             done = terminated | truncated
             transition = Transition(obs, action, reward, next_obs, terminated, truncated)
             reset_state, reset_obs = env.reset(reset_key, physics)
@@ -115,9 +189,7 @@ def _qrdqn_run(env: NativeEnv, config: qrdqn.QRDQNConfig, total_timesteps: int):
                 env_step, (state, env_state, obs, episode_return, key, start), None, length=freq)
             buffer = replay_add(buffer, transitions)
             if train:
-                n_target = (start + freq) // interval - start // interval
-                state, _ = qrdqn.train_phase(state, buffer, n_target.astype(jnp.int32), n_updates=n_updates,
-                                             config=config, n_actions=n_actions)
+                state = pieces.train(state, buffer, start, start + freq)
             episodes = done.sum()
             mean_return = jnp.where(episodes > 0, (returns * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
             return (state, buffer, env_state, obs, episode_return, key), (mean_return, episodes)
@@ -130,6 +202,124 @@ def _qrdqn_run(env: NativeEnv, config: qrdqn.QRDQNConfig, total_timesteps: int):
 
     steps = (np.arange(n_phases) + 1) * freq
     return run, steps
+
+
+def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int):
+    """PPO's host loop as a pure function (key, α_train, α_test, physics) -> (state, curve); α unused."""
+    n_envs, n_steps = config.n_envs, config.n_steps
+    n_rollouts = math.ceil(total_timesteps / (n_envs * n_steps))
+    continuous = not env.discrete
+    action_dim = env.action_dim if continuous else env.n_actions
+    net = ppo.make_network(config, action_dim, continuous)
+    reset_many = jax.vmap(env.reset, in_axes=(0, None))
+    step_many = jax.vmap(env.step, in_axes=(0, 0, None))
+
+    def policy_obs(stats, raw):
+        return ppo.normalize(stats, raw, config.clip_obs) if config.normalize_obs else raw
+
+    def scheduled(initial: float, kind: str, progress_remaining):
+        return initial * jnp.maximum(progress_remaining, 0.0) if kind == "linear" else jnp.float32(initial)
+
+    def run(key, alpha_train, alpha_test, physics):
+        init_key, env_key, loop_key = jax.random.split(key, 3)
+        state = ppo.init(init_key, (env.obs_dim,), action_dim, continuous, config)
+        env_states, raw_obs = reset_many(jax.random.split(env_key, n_envs), physics)
+        obs_stats = state.obs_stats
+        if config.normalize_obs:  # the reset observations enter the statistics first, as on the host
+            obs_stats = ppo.running_stats_update(obs_stats, raw_obs)
+        zeros = jnp.zeros(n_envs, jnp.float32)
+
+        def env_step(carry, _):
+            params, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key = carry
+            key, sample_key, reset_key = jax.random.split(key, 3)
+            obs = policy_obs(obs_stats, raw_obs)
+            dist = net.apply(params, obs, method=ppo.ActorCritic.policy)
+            actions = ppo.sample(sample_key, dist, continuous)
+            log_probs = ppo.log_prob(dist, actions, continuous)
+            env_actions = jnp.clip(actions, env.action_low, env.action_high) if continuous else actions
+            next_states, next_raw, rewards, terminated, truncated = step_many(env_states, env_actions, physics)
+            done = terminated | truncated
+            reset_states, reset_raw = reset_many(jax.random.split(reset_key, n_envs), physics)
+            env_states = jax.tree.map(lambda r, n: jnp.where(done.reshape(-1, *[1] * (n.ndim - 1)), r, n),
+                                      reset_states, next_states)
+            returned_raw = jnp.where(done[:, None], reset_raw, next_raw)  # what a Gymnasium vector env returns
+            if config.normalize_obs:
+                obs_stats = ppo.running_stats_update(obs_stats, returned_raw)
+            train_rewards = rewards
+            if config.normalize_reward:
+                discounted = discounted * config.gamma + rewards
+                return_stats = ppo.running_stats_update(return_stats, discounted)
+                train_rewards = jnp.clip(rewards / jnp.sqrt(return_stats.var + 1e-8), -config.clip_reward,
+                                         config.clip_reward)
+                discounted = jnp.where(done, 0.0, discounted)
+            finished = episode_returns + rewards
+            step = ppo.Rollout(obs=obs, actions=actions, log_probs=log_probs, rewards=train_rewards.astype(jnp.float32),
+                               terminated=terminated, truncated=truncated,
+                               next_obs=policy_obs(obs_stats, next_raw))  # the true successor (final obs at an end)
+            carry = (params, env_states, returned_raw, obs_stats, return_stats, discounted,
+                     jnp.where(done, 0.0, finished), key)
+            return carry, (step, done, finished)
+
+        def rollout(carry, index):
+            state, env_states, raw_obs, obs_stats, discounted, episode_returns, key = carry
+            (_, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key), (batch, done, finished) = (
+                jax.lax.scan(env_step, (state.params, env_states, raw_obs, obs_stats, state.return_stats, discounted,
+                                        episode_returns, key), None, length=n_steps))
+            progress = 1.0 - (index + 1).astype(jnp.float32) * (n_envs * n_steps) / total_timesteps
+            lr = scheduled(config.learning_rate, config.lr_schedule, progress)
+            clip = jnp.maximum(scheduled(config.clip_range, config.clip_schedule, progress), 1e-8)
+            state = state.replace(obs_stats=obs_stats, return_stats=return_stats)
+            state, _ = ppo.update(state, batch, lr, clip, config=config, action_dim=action_dim, continuous=continuous)
+            episodes = done.sum()
+            mean_return = jnp.where(episodes > 0, (finished * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
+            return (state, env_states, raw_obs, obs_stats, discounted, episode_returns, key), (mean_return, episodes)
+
+        carry = (state, env_states, raw_obs, obs_stats, zeros, zeros, loop_key)
+        carry, curve = jax.lax.scan(rollout, carry, jnp.arange(n_rollouts))
+        return carry[0], curve
+
+    steps = (np.arange(n_rollouts) + 1) * n_envs * n_steps
+    return run, steps
+
+
+def _policy(algo: str, env: NativeEnv, config: Any) -> Callable[[Any, jax.Array], jax.Array]:
+    """(agent state, one observation) -> the evaluation policy's env action, per algorithm."""
+    if algo == "qrdqn":
+        net = qrdqn.make_network(config, env.n_actions)
+        return lambda state, obs: qrdqn.greedy_action(net.apply(state.params, obs[None]), state.risk.alpha_test)[0]
+    if algo in ("tqc", "sac"):
+        low, high = _box(env)
+
+        def soft_actor_critic(state, obs):
+            action = tqc.deterministic_action(state.actor_params, obs[None], config=config, action_dim=env.action_dim)[0]
+            return low + 0.5 * (action + 1.0) * (high - low)
+
+        return soft_actor_critic
+    continuous = not env.discrete
+    action_dim = env.action_dim if continuous else env.n_actions
+
+    def proximal(state, obs):
+        action = ppo.act(state, obs[None], jax.random.PRNGKey(0), explore=False, config=config,
+                         action_dim=action_dim, continuous=continuous)[0][0]
+        return jnp.clip(action, env.action_low, env.action_high) if continuous else action
+
+    return proximal
+
+
+def _make_run(algo: str, env: NativeEnv, config: Any, total_timesteps: int):
+    if algo == "qrdqn":
+        return _off_policy_run(env, _qrdqn_pieces(env, config, total_timesteps), total_timesteps)
+    if algo in ("tqc", "sac"):
+        from robustdrl.agents.sac import sac_head
+
+        head = tqc.tqc_head(config) if algo == "tqc" else sac_head()
+        return _off_policy_run(env, _soft_actor_critic_pieces(env, config, head, total_timesteps), total_timesteps)
+    return _ppo_run(env, config, total_timesteps)
+
+
+# ----------------------------------------------------------------------------------------------
+# Public API
+# ----------------------------------------------------------------------------------------------
 
 
 def agent_grid(seeds: Sequence[int], alphas: Sequence[float], penalize: str | Sequence[str]) -> list[dict[str, Any]]:
@@ -155,29 +345,40 @@ def train_many(
     """Train every (seed, α, penalize) combination in one jitted, vmapped program.
 
     Args:
-      algo: ``"qrdqn"`` (the fast path's algorithms are listed in :data:`FAST_ALGOS`).
-      env_id: a JAX-native env (``CartPole-v1``, ``Acrobot-v1``; see :mod:`robustdrl.envs.native`).
+      algo: one of :data:`FAST_ALGOS` (``qrdqn``, ``tqc``, ``sac``, ``ppo``).
+      env_id: a JAX-native env (``CartPole-v1``, ``Acrobot-v1``, ``Pendulum-v1``; see
+        :mod:`robustdrl.envs.native`): discrete for QR-DQN, continuous for TQC/SAC, either for PPO.
       config: a named config or config instance, as for the agent classes.
-      seeds, alphas, penalize: the grid; agents are ordered penalize-major, then α, then seed.
+      seeds, alphas, penalize: the grid; agents are ordered penalize-major, then α, then seed. SAC
+        and PPO have no return distribution: α must be 0 (penalize is recorded, not used).
       agents: an explicit list of {"seed", "alpha", "penalize"} instead of the grid.
       total_timesteps: env steps per agent.
       env_params: training physics (nominal by default).
     """
-    if algo not in FAST_ALGOS:
-        raise InvalidInputError(f"the fast path supports algo {', '.join(FAST_ALGOS)}; got {algo!r}")
-    if not isinstance(total_timesteps, int) or total_timesteps <= 0:
-        raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
-    env = make_native(env_id)
-    if not env.discrete:
-        raise InvalidInputError(f"QR-DQN needs a discrete action space; {env_id} has continuous actions")
-    from robustdrl.agents.qrdqn import QRDQN
+    from robustdrl.agents.base import agent_class
     from robustdrl.configs import replace_config, resolve_named_config
 
-    config_name, base = resolve_named_config(config, qrdqn.CONFIGS, qrdqn.QRDQNConfig, QRDQN.default_config_name(env_id))
+    if algo not in FAST_ALGOS:
+        raise InvalidInputError(f"the fast path supports algo {', '.join(FAST_ALGOS)}; got {algo!r}")
+    if not isinstance(total_timesteps, int) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
+        raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
+    env = make_native(env_id)
+    if algo == "qrdqn" and not env.discrete:
+        raise InvalidInputError(f"QR-DQN needs a discrete action space; {env_id} has continuous actions "
+                                "(use tqc or sac)")
+    if algo in ("tqc", "sac") and env.discrete:
+        raise InvalidInputError(f"{algo.upper()} needs a continuous action space; {env_id} has discrete actions "
+                                "(use qrdqn)")
+    cls = agent_class(algo)
+    config_name, base = resolve_named_config(config, cls.named_configs, cls.config_class, cls.default_config_name(env_id))
     config = replace_config(base, overrides) if overrides else base
     agents = agents if agents is not None else agent_grid(seeds, alphas, penalize)
+    if not getattr(cls, "uses_risk", True):
+        if any(a["alpha"] != 0 for a in agents):
+            raise InvalidInputError(f"{algo} has no return distribution to penalise: alphas must be [0]")
+        agents = [{**a, "penalize": "none"} for a in agents]  # as the sweep records these agents
     physics = env.physics(**(env_params or {}))
-    run, steps = _qrdqn_run(env, config, total_timesteps)
+    run, steps = _make_run(algo, env, config, total_timesteps)
     keys = jnp.stack([jax.random.PRNGKey(a["seed"]) for a in agents])
     risk = [qrdqn.risk_params(a["alpha"], a["penalize"]) for a in agents]
     alpha_train = jnp.stack([r.alpha_train for r in risk])
@@ -208,17 +409,15 @@ def evaluate_many(result: SweepResult, param: str | None = None, values: Sequenc
         physics = env.physics_grid(param, list(values), **(env_params or {}))
     if not isinstance(episodes, int) or episodes < 1:
         raise InvalidInputError(f"episodes must be an integer >= 1, got {episodes!r}")
-    config, n_actions = result.config, env.n_actions
-    net = qrdqn.make_network(config, n_actions)
+    policy = _policy(result.algo, env, result.config)
     reset_keys = jnp.stack([jax.random.PRNGKey(seed + i) for i in range(episodes)])
 
-    def one_episode(params, alpha_test, phys, key):
+    def one_episode(state, phys, key):
         env_state, obs = env.reset(key, phys)
 
         def body(carry, _):
             env_state, obs, done, total, length = carry
-            action = qrdqn.greedy_action(net.apply(params, obs[None]), alpha_test)[0]
-            env_state, obs, reward, terminated, truncated = env.step(env_state, action, phys)
+            env_state, obs, reward, terminated, truncated = env.step(env_state, policy(state, obs), phys)
             total = total + jnp.where(done, 0.0, reward)
             length = length + jnp.where(done, 0, 1)
             return (env_state, obs, done | terminated | truncated, total, length), None
@@ -227,10 +426,10 @@ def evaluate_many(result: SweepResult, param: str | None = None, values: Sequenc
         (_, _, _, total, length), _ = jax.lax.scan(body, init, None, length=env.max_episode_steps)
         return total, length
 
-    per_key = jax.vmap(one_episode, in_axes=(None, None, None, 0))
-    per_value = jax.vmap(per_key, in_axes=(None, None, 0, None))
-    per_agent = jax.jit(jax.vmap(per_value, in_axes=(0, 0, None, None)))
-    returns, lengths = per_agent(result.states.params, result.states.risk.alpha_test, physics, reset_keys)
+    per_key = jax.vmap(one_episode, in_axes=(None, None, 0))
+    per_value = jax.vmap(per_key, in_axes=(None, 0, None))
+    per_agent = jax.jit(jax.vmap(per_value, in_axes=(0, None, None)))
+    returns, lengths = per_agent(result.states, physics, reset_keys)
     returns, lengths = np.asarray(returns), np.asarray(lengths)  # (agents, values, episodes)
     rows = []
     for a, spec in enumerate(result.agents):
@@ -245,4 +444,4 @@ def evaluate_many(result: SweepResult, param: str | None = None, values: Sequenc
     return pd.DataFrame(rows)
 
 
-__all__ = ["FAST_ALGOS", "SweepResult", "agent_grid", "evaluate_many", "train_many"]
+__all__ = ["AUTO_FAST_ALGOS", "FAST_ALGOS", "SweepResult", "agent_grid", "evaluate_many", "train_many"]

@@ -26,6 +26,7 @@ FIGURE_FORMATS = {".png": "png", ".pdf": "pdf"}
 
 def read_results(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> pd.DataFrame:
     """Concatenate tidy result CSVs (from ``evaluate --param``), checking each has the needed columns.
+    A ``pretrained:NAME`` entry stands for that shipped model's robustness rows from its sweep.
 
     Adds a ``source`` column (the file) so curves of policies without run metadata can be told apart.
     """
@@ -36,6 +37,11 @@ def read_results(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> pd.D
         raise InvalidInputError("no results files given")
     tables = []
     for path in paths:
+        if str(path).startswith("pretrained:"):
+            from robustdrl.pretrained import robustness_table
+
+            tables.append(robustness_table(str(path)).assign(source=str(path)))
+            continue
         if not path.is_file():
             raise InvalidInputError(f"results file {path} does not exist" if not path.exists() else f"results file {path} is not a file")
         try:

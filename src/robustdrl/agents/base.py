@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -86,6 +87,7 @@ class Agent:
     config_class: ClassVar[type]
     named_configs: ClassVar[dict[str, Any]]
     uses_risk: ClassVar[bool] = True  # False for agents without a distributional critic (SAC, PPO)
+    policy_fields: ClassVar[tuple[str, ...]] = ()  # state fields the evaluation policy reads
 
     def __init__(
         self,
@@ -196,8 +198,22 @@ class Agent:
 
     @classmethod
     def load(cls, path: str | Path, env: str | gym.Env | None = None) -> Agent:
-        """Rebuild an agent from a run folder. Without ``env`` the agent can predict but not learn."""
+        """Rebuild an agent from a run folder, or from a shipped model named ``pretrained:NAME``
+        (see :mod:`robustdrl.pretrained`). Without ``env`` the agent can predict but not learn."""
+        from robustdrl.pretrained import PREFIX, load_pretrained
+
+        if str(path).startswith(PREFIX):
+            return load_pretrained(str(path), env=env)
         info = runs.read_run_config(path)
+        agent = cls.from_description(info, env=env, source=str(path))
+        agent.state = runs.load_pytree(Path(path) / runs.MODEL_FILE, agent.state)
+        return agent
+
+    @classmethod
+    def from_description(cls, info: dict[str, Any], env: str | gym.Env | None = None,
+                         source: str = "config.json") -> Agent:
+        """A freshly initialised agent built from a :meth:`describe` dict (weights not loaded)."""
+        path = source
         algo = info["algo"]
         agent_cls = cls if getattr(cls, "algo", None) == algo else agent_class(algo)
         config_fields = info["config"]
@@ -220,9 +236,18 @@ class Agent:
             agent.env_id = info.get("env_id")
         agent.env_params = dict(info.get("env_params") or {})
         agent.config_name = info.get("config_name", "custom")
-        agent.state = runs.load_pytree(Path(path) / runs.MODEL_FILE, agent.state)
         agent.num_timesteps = int(info.get("num_timesteps", 0))
         return agent
+
+    def policy_state(self) -> dict[str, Any]:
+        """The part of the state the evaluation policy reads (``policy_fields``): what a shipped
+        pretrained model stores."""
+        return {name: getattr(self.state, name) for name in self.policy_fields}
+
+    def with_policy_state(self, policy: dict[str, Any]) -> None:
+        """Replace the policy part of the state (the rest keeps its freshly initialised values:
+        such an agent predicts like the saved one; training it further starts from fresh critics)."""
+        self.state = self.state.replace(**policy)
 
     def _open_logging(self, total_timesteps: int, progress_bar: bool, log_dir: str | Path | None):
         """TensorBoard writer (``log_dir/tb``) and tqdm bar for a ``learn`` call; either may be None."""
@@ -294,7 +319,8 @@ class OffPolicyAgent(Agent):
         raise NotImplementedError
 
     def learn(self, total_timesteps: int, progress_bar: bool = False, log_dir: str | Path | None = None,
-              checkpoint_every: int | None = None) -> Agent:
+              checkpoint_every: int | None = None, callback: Callable[[Agent], Any] | None = None,
+              callback_every: int | None = None) -> Agent:
         """Train for ``total_timesteps`` env steps on the agent's env.
 
         Args:
@@ -302,9 +328,14 @@ class OffPolicyAgent(Agent):
           progress_bar: show a progress bar (tqdm).
           log_dir: if given, write TensorBoard events to ``log_dir/tb`` and save a checkpoint of the
             run folder there every ``checkpoint_every`` steps.
+          callback: called as ``callback(agent)`` every ``callback_every`` env steps (after that
+            step's training phase), e.g. to evaluate a learning curve inside one ``learn`` call, so
+            that schedules and the replay buffer are those of one uninterrupted run.
         """
         if not isinstance(total_timesteps, int | np.integer) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
             raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
+        if callback is not None and (not isinstance(callback_every, int) or callback_every <= 0):
+            raise InvalidInputError(f"callback_every must be an integer > 0 when a callback is given, got {callback_every!r}")
         if self.env is None:
             raise InvalidInputError("this agent has no env (loaded without one); pass env= to load() to train")
         config = self.config
@@ -393,6 +424,8 @@ class OffPolicyAgent(Agent):
                 if log_dir is not None and next_checkpoint is not None and self.num_timesteps >= next_checkpoint:
                     self.save(log_dir)
                     next_checkpoint += checkpoint_every
+            if callback is not None and (self.num_timesteps - start_step) % callback_every == 0:
+                callback(self)
         if bar is not None:
             bar.close()
         if writer is not None:

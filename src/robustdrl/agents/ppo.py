@@ -536,6 +536,7 @@ class PPO(Agent):
     """
 
     algo = "ppo"
+    policy_fields = ("params", "obs_stats")
     config_class = PPOConfig
     named_configs = CONFIGS
     uses_risk = False

@@ -324,6 +324,7 @@ class QRDQN(OffPolicyAgent):
     """
 
     algo = "qrdqn"
+    policy_fields = ("params", "risk")
     config_class = QRDQNConfig
     named_configs = CONFIGS
 

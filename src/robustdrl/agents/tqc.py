@@ -473,6 +473,7 @@ class SoftActorCriticAgent(OffPolicyAgent):
     and the replay buffer (as SB3), and back to the env's box for ``env.step`` and ``predict``."""
 
     algo_label: ClassVar[str] = "this agent"
+    policy_fields = ("actor_params", "alpha")
 
     def _head(self) -> CriticHead:
         raise NotImplementedError

@@ -68,9 +68,9 @@ class SweepSummary:
 
 def uses_fast_path(cell: Cell) -> bool:
     from robustdrl.envs.native import is_native
-    from robustdrl.fastpath import FAST_ALGOS
+    from robustdrl.fastpath import AUTO_FAST_ALGOS
 
-    return cell.algo in FAST_ALGOS and is_native(cell.env)
+    return cell.algo in AUTO_FAST_ALGOS and is_native(cell.env)
 
 
 def build_units(cells: list[Cell]) -> list[dict[str, Any]]:

@@ -1,0 +1,103 @@
+"""Hopper-v5 learning curves: robustdrl's TQC against sb3-contrib's TQC, same config, same schedule.
+
+    python bench/hopper_learning.py --impl ours --seed 0 --out hopper-ours-s0.csv
+    python bench/hopper_learning.py --impl sb3 --seed 0 --out hopper-sb3-s0.csv   # needs sb3-contrib
+
+Both train ``tqc-default`` (sb3-contrib's TQC defaults: 2 critics of 256:256, 25 quantiles, 2
+dropped per critic, batch 256, lr 3e-4, one gradient step per env step, learning starts 100) for
+``--steps`` env steps and, every ``--eval-every`` steps, evaluate the deterministic policy for
+``--episodes`` episodes on a separate Hopper-v5 env with the same evaluation seeds for both
+implementations. One CSV row per evaluation: impl, seed, step, mean, std, wall seconds so far.
+
+Evaluation runs inside one ``learn`` call for both (robustdrl's ``callback``/``callback_every``,
+sb3's ``EvalCallback``-style ``BaseCallback``), so replay, schedules and episodes are those of one
+uninterrupted run. ``train_wall_s`` is the wall time so far with the evaluations excluded. Run
+each process on its own core (``taskset -c N``) with one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+
+EVAL_SEED = 10_000
+
+
+def evaluate(predict, episodes: int) -> tuple[float, float]:
+    env = gym.make("Hopper-v5")
+    returns = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=EVAL_SEED + episode)
+        done, total = False, 0.0
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(predict(obs))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return float(np.mean(returns)), float(np.std(returns))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--impl", choices=["ours", "sb3"], required=True)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--eval-every", type=int, default=10_000)
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--alpha", type=float, default=0.0, help="ours only: the actor's std penalty")
+    parser.add_argument("--out", required=True)
+    args = parser.parse_args(argv)
+
+    rows: list[dict] = []
+    clock = {"start": time.perf_counter(), "eval": 0.0}
+
+    def record(step: int, predict) -> None:
+        t0 = time.perf_counter()
+        mean, std = evaluate(predict, args.episodes)
+        clock["eval"] += time.perf_counter() - t0
+        wall = time.perf_counter() - clock["start"] - clock["eval"]
+        rows.append({"impl": args.impl, "seed": args.seed, "alpha": args.alpha, "step": step,
+                     "mean": round(mean, 2), "std": round(std, 2), "train_wall_s": round(wall, 1)})
+        print(rows[-1], flush=True)
+        with open(args.out + ".tmp", "w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        os.replace(args.out + ".tmp", args.out)
+
+    if args.impl == "ours":
+        os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+        from robustdrl import TQC
+
+        model = TQC("Hopper-v5", alpha=args.alpha, seed=args.seed, config="tqc-default")
+        clock["start"] = time.perf_counter()
+        model.learn(args.steps, callback=lambda agent: record(agent.num_timesteps, lambda o: agent.predict(o)[0]),
+                    callback_every=args.eval_every)
+    else:
+        import torch
+        from sb3_contrib import TQC as SB3TQC
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        torch.set_num_threads(1)
+        model = SB3TQC("MlpPolicy", "Hopper-v5", seed=args.seed, device="cpu", verbose=0)
+
+        class Every(BaseCallback):
+            def _on_step(self) -> bool:
+                if self.num_timesteps % args.eval_every == 0:
+                    record(self.num_timesteps, lambda o: model.predict(o, deterministic=True)[0])
+                return True
+
+        clock["start"] = time.perf_counter()
+        model.learn(args.steps, callback=Every())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,119 @@
+"""Build the shipped pretrained models from finished sweeps (``robustdrl reproduce cartpole`` etc.).
+
+    python scripts/make_pretrained.py results/cartpole results/acrobot
+
+For every complete cell of each sweep folder: write the policy state in the shipped format
+(``robustdrl.pretrained``) to ``src/robustdrl/pretrained_models/EXPERIMENT/MODEL.safetensors``,
+reload it exactly as users will (checksum included), and measure its nominal return over
+``--episodes`` episodes (episode i uses seed i, the sweep's seeds). The index records that figure
+with a 95% percentile-bootstrap CI, beside the full-precision return the sweep measured on the same
+episodes, so the effect of float16 storage is visible. The sweep's robustness rows of every model
+go to ``EXPERIMENT/robustness.csv.gz`` (for ``robustdrl plot pretrained:NAME``). Finally prints the
+README's table of nominal returns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from robustdrl import runs
+from robustdrl.agents.base import Agent
+from robustdrl.envs.params import nominal_value
+from robustdrl.evaluation import _bootstrap_ci, evaluate_policy
+from robustdrl.experiments.worker import CELL_FILE, EVALUATION_FILE, is_complete
+from robustdrl.pretrained import (
+    FORMAT_VERSION,
+    INDEX_FILE,
+    ROBUSTNESS_FILE,
+    data_dir,
+    export_policy,
+    load_pretrained,
+)
+
+
+def model_name(cell: dict) -> str:
+    seed = f"s{cell['seed']}"
+    if cell["algo"] != "qrdqn":
+        return f"{cell['algo']}-{seed}"
+    alpha = f"a{float(cell['alpha']):g}"
+    penalize = "" if cell["penalize"] == "both" else f"-{cell['penalize']}"
+    return f"qrdqn-{alpha}{penalize}-{seed}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("sweeps", nargs="+", type=Path)
+    parser.add_argument("--episodes", type=int, default=20)
+    args = parser.parse_args(argv)
+    out = data_dir()  # load_pretrained checks each model from where users will load it
+    out.mkdir(parents=True, exist_ok=True)
+    index_path = out / INDEX_FILE
+    index = json.loads(index_path.read_text()) if index_path.is_file() else {"format_version": FORMAT_VERSION, "models": {}}
+
+    for sweep in args.sweeps:
+        experiment = json.loads((sweep / "experiment.json").read_text())["name"] if (sweep / "experiment.json").is_file() else sweep.name
+        experiment = experiment.removesuffix("-quick")
+        folder = out / experiment
+        folder.mkdir(exist_ok=True)
+        index["models"] = {k: v for k, v in index["models"].items() if not k.startswith(experiment + "/")}
+        robustness = []
+        for cell_dir in sorted((sweep / "cells").iterdir()):
+            if not is_complete(cell_dir):
+                continue
+            cell = json.loads((cell_dir / CELL_FILE).read_text())
+            name = model_name(cell)
+            agent = Agent.load(cell_dir)
+            sha = export_policy(agent, folder / f"{name}.safetensors")
+            description = agent.describe()
+            index["models"][f"{experiment}/{name}"] = {"file": f"{experiment}/{name}.safetensors", "sha256": sha,
+                                                        "run": description}
+            runs.atomic_write_json(index_path, index)  # load_pretrained reads the index being built
+            shipped = load_pretrained(f"{experiment}/{name}")
+            result = evaluate_policy(shipped, agent.env_id, episodes=args.episodes, seed=0)
+            returns = np.asarray(result["returns"])
+            low, high = _bootstrap_ci(returns, 0.95, 2000, np.random.default_rng(0))
+            table = pd.read_csv(cell_dir / EVALUATION_FILE)
+            param = table["param"].iloc[0]
+            nominal = nominal_value(agent.env_id, param)
+            at_nominal = table[np.isclose(table["value"], nominal)]
+            sweep_mean = float(at_nominal["return"].mean()) if len(at_nominal) else None
+            index["models"][f"{experiment}/{name}"]["nominal"] = {
+                "episodes": args.episodes, "seed": 0, "mean": round(float(returns.mean()), 3),
+                "std": round(float(returns.std()), 3), "ci95": [round(low, 3), round(high, 3)],
+                "sweep_mean_float32": None if sweep_mean is None else round(sweep_mean, 3),
+                "sweep_episodes": int(len(at_nominal)),
+            }
+            runs.atomic_write_json(index_path, index)
+            robustness.append(table.assign(model=name))
+            print(f"{experiment}/{name}: {returns.mean():.1f} [{low:.1f}, {high:.1f}]  (sweep float32: {sweep_mean})", flush=True)
+        if robustness:
+            rows = pd.concat(robustness, ignore_index=True)
+            runs.atomic_write_bytes(folder / ROBUSTNESS_FILE, gzip.compress(rows.to_csv(index=False).encode(), mtime=0))
+
+    # README table: one row per (experiment, algo, α, penalize), the seeds' nominal returns in order.
+    groups: dict[tuple, list[str]] = {}
+    for key, entry in sorted(index["models"].items(), key=lambda kv: (kv[0].split("/")[0], kv[1]["run"]["algo"],
+                                                                      kv[1]["run"]["penalize"], kv[1]["run"]["alpha"],
+                                                                      kv[1]["run"]["seed"])):
+        run = entry["run"]
+        group = (key.split("/")[0], run["algo"], run["alpha"] if run["algo"] == "qrdqn" else "–", run["penalize"])
+        groups.setdefault(group, []).append(f"{entry['nominal']['mean']:.1f}")
+    print("\n| experiment | algo | α | penalize | models | nominal return per seed (20 episodes) |")
+    print("|---|---|---|---|---|---|")
+    for (experiment, algo, alpha, penalize), values in groups.items():
+        first = [k for k, v in index["models"].items() if k.startswith(experiment + "/") and v["run"]["algo"] == algo
+                 and (algo != "qrdqn" or (v["run"]["alpha"] == alpha and v["run"]["penalize"] == penalize))]
+        pattern = sorted(first)[0].rsplit("-s", 1)[0] + "-s{seed}"
+        print(f"| {experiment} | {algo} | {alpha} | {penalize} | `pretrained:{pattern}` | {' · '.join(values)} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

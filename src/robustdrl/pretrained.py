@@ -1,0 +1,150 @@
+"""Pretrained agents shipped inside the package: the paper's CartPole and Acrobot agents.
+
+A shipped model is named ``pretrained:EXPERIMENT/MODEL`` — e.g. ``pretrained:cartpole/qrdqn-a1-s0``
+(QR-DQN, α = 1, full penalisation, seed 0), ``pretrained:cartpole/qrdqn-a3-train-s2`` (the
+ablation: the penalty only in training), ``pretrained:acrobot/ppo-s1`` — and is accepted wherever a
+run folder is: ``robustdrl.load``, ``Agent.load``, ``evaluate_robustness``, ``robustdrl evaluate``,
+``robustdrl plot`` (its robustness table from the sweep that made it).
+
+What is stored: only the state the evaluation policy reads (``Agent.policy_fields``: QR-DQN's
+online network and α, PPO's network and observation statistics), weight matrices as float16 and
+everything else as float32, in one safetensors file per model whose SHA-256 is recorded in
+``index.json`` and checked on every load. The index also holds each model's full run description
+(algo, env, α, penalize, seed, config, library versions) and its nominal return, measured from the
+shipped file itself: ``robustdrl evaluate pretrained:NAME`` reproduces it exactly. A loaded
+pretrained agent predicts; it has no replay buffer, optimiser state or critics to continue training.
+
+Made by ``python scripts/make_pretrained.py results/cartpole results/acrobot`` from the sweeps of
+``robustdrl reproduce cartpole`` and ``robustdrl reproduce acrobot``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import io
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robustdrl import runs
+from robustdrl.errors import RunFolderError
+
+PREFIX = "pretrained:"
+INDEX_FILE = "index.json"
+ROBUSTNESS_FILE = "robustness.csv.gz"  # per experiment: the sweep's tidy evaluation rows of every shipped model
+FORMAT_VERSION = 1
+
+
+def data_dir() -> Path:
+    return Path(str(resources.files("robustdrl") / "pretrained_models"))
+
+
+def _read_index(folder: Path | None = None) -> dict[str, Any]:
+    path = (folder or data_dir()) / INDEX_FILE
+    try:
+        index = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise RunFolderError(f"the pretrained index {path} cannot be read ({exc.__class__.__name__})") from None
+    if not isinstance(index, dict) or not isinstance(index.get("models"), dict):
+        raise RunFolderError(f"the pretrained index {path} has no 'models' object")
+    return index
+
+
+def list_pretrained(experiment: str | None = None) -> list[str]:
+    """Names of the shipped models (``EXPERIMENT/MODEL``), optionally of one experiment."""
+    names = sorted(_read_index()["models"])
+    if experiment is not None:
+        names = [n for n in names if n.split("/", 1)[0] == experiment]
+    return names
+
+
+def _strip(name: str) -> str:
+    return name[len(PREFIX):] if name.startswith(PREFIX) else name
+
+
+def pretrained_info(name: str) -> dict[str, Any]:
+    """The index entry of one model: ``file``, ``sha256``, ``run`` (its description), ``nominal``."""
+    key = _strip(name)
+    models = _read_index()["models"]
+    if key not in models:
+        experiments = sorted({n.split("/", 1)[0] for n in models})
+        hint = ""
+        close = [n for n in sorted(models) if n.split("/", 1)[0] == key.split("/", 1)[0]]
+        if close:
+            hint = f"; e.g. {', '.join(PREFIX + n for n in close[:3])} (robustdrl pretrained lists all)"
+        raise RunFolderError(
+            f"no pretrained model {PREFIX}{key}: shipped experiments are {', '.join(experiments)}{hint}"
+        )
+    return models[key]
+
+
+def _storage_template(policy: Any) -> Any:
+    """The stored dtypes: weight matrices (ndim ≥ 2) as float16, everything else unchanged."""
+    import jax
+
+    def cast(leaf):
+        array = np.asarray(jax.device_get(leaf))
+        return array.astype(np.float16) if array.dtype == np.float32 and array.ndim >= 2 else array
+
+    return jax.tree.map(cast, policy)
+
+
+def load_pretrained(name: str, env: Any = None):
+    """A shipped model as an agent (it predicts; see the module docstring)."""
+    import jax
+    import jax.numpy as jnp
+
+    from robustdrl.agents.base import Agent
+
+    entry = pretrained_info(name)
+    path = data_dir() / entry["file"]
+    try:
+        data = path.read_bytes()
+    except OSError:
+        raise RunFolderError(f"{PREFIX}{_strip(name)}: its weights file {path} is missing from the install") from None
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != entry["sha256"]:
+        raise RunFolderError(
+            f"{PREFIX}{_strip(name)}: {path.name} has SHA-256 {digest[:12]}…, the index records "
+            f"{entry['sha256'][:12]}… (the file is corrupted; reinstall robustdrl)"
+        )
+    agent = Agent.from_description(entry["run"], env=env, source=PREFIX + _strip(name))
+    template = agent.policy_state()
+    stored = runs.load_pytree(path, _storage_template(template))
+    agent.with_policy_state(jax.tree.map(lambda s, t: jnp.asarray(s, dtype=t.dtype), stored, template))
+    return agent
+
+
+def export_policy(agent, path: Path) -> str:
+    """Write an agent's policy state in the shipped format; return the file's SHA-256."""
+    import jax
+    from safetensors.numpy import save
+
+    flat = runs.flatten_pytree(_storage_template(jax.device_get(agent.policy_state())))
+    runs.atomic_write_bytes(path, save(flat, metadata={"algo": agent.algo, "format": "robustdrl-pretrained-1"}))
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def robustness_table(name: str):
+    """The sweep's tidy evaluation rows (RESULT_COLUMNS) of one shipped model, for ``plot``."""
+    import pandas as pd
+
+    key = _strip(name)
+    pretrained_info(key)  # a clear error for an unknown name
+    path = data_dir() / key.split("/", 1)[0] / ROBUSTNESS_FILE
+    try:
+        with gzip.open(path, "rb") as handle:
+            table = pd.read_csv(io.BytesIO(handle.read()))
+    except (OSError, ValueError, EOFError) as exc:
+        raise RunFolderError(f"{PREFIX}{key}: its robustness table {path} cannot be read ({exc.__class__.__name__})") from None
+    rows = table[table["model"] == key.split("/", 1)[1]].drop(columns=["model"])
+    if rows.empty:
+        raise RunFolderError(f"{PREFIX}{key}: no robustness rows in {path}")
+    return rows.reset_index(drop=True)
+
+
+__all__ = ["PREFIX", "export_policy", "list_pretrained", "load_pretrained", "pretrained_info", "robustness_table"]

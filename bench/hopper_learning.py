@@ -2,6 +2,7 @@
 
     python bench/hopper_learning.py --impl ours --seed 0 --out hopper-ours-s0.csv
     python bench/hopper_learning.py --impl sb3 --seed 0 --out hopper-sb3-s0.csv   # needs sb3-contrib
+    python bench/hopper_learning.py --plot hopper-*.csv --out hopper.png            # the curves
 
 Both train ``tqc-default`` (sb3-contrib's TQC defaults: 2 critics of 256:256, 25 quantiles, 2
 dropped per critic, batch 256, lr 3e-4, one gradient step per env step, learning starts 100) for
@@ -44,9 +45,40 @@ def evaluate(predict, episodes: int) -> tuple[float, float]:
     return float(np.mean(returns)), float(np.std(returns))
 
 
+def plot(paths: list[str], out: str) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from robustdrl.runs import atomic_write_bytes
+
+    figure, axis = plt.subplots(figsize=(6, 4))
+    for path in paths:
+        table = pd.read_csv(path)
+        label = f"{'robustdrl' if table['impl'].iloc[0] == 'ours' else 'sb3-contrib'} TQC, seed {table['seed'].iloc[0]}"
+        axis.plot(table["step"], table["mean"], marker="o", label=label)
+        axis.fill_between(table["step"], table["mean"] - table["std"], table["mean"] + table["std"], alpha=0.2)
+    axis.set_xlabel("env steps")
+    axis.set_ylabel("return (10 evaluation episodes, mean ± std)")
+    axis.set_title("Hopper-v5, tqc-default")
+    axis.legend()
+    axis.grid(alpha=0.3)
+    figure.tight_layout()
+    import io
+
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format=out.rsplit(".", 1)[-1], dpi=120)
+    atomic_write_bytes(out, buffer.getvalue())
+    print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--impl", choices=["ours", "sb3"], required=True)
+    parser.add_argument("--plot", nargs="+", help="draw these CSVs (mean ± std per evaluation) into --out")
+    parser.add_argument("--impl", choices=["ours", "sb3"])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--eval-every", type=int, default=10_000)
@@ -54,6 +86,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--alpha", type=float, default=0.0, help="ours only: the actor's std penalty")
     parser.add_argument("--out", required=True)
     args = parser.parse_args(argv)
+    if args.plot:
+        return plot(args.plot, args.out)
+    if args.impl is None:
+        parser.error("--impl is required (or --plot)")
 
     rows: list[dict] = []
     clock = {"start": time.perf_counter(), "eval": 0.0}

@@ -14,7 +14,7 @@ algos:
     config: ppo-acrobot
   - algo: qrdqn
     config: acrobot
-    alpha: [0, 0.5, 1, 2, 3]
+    alpha: [0, 1, 2, 0.5, 3]       # the main contrasts (0 against 1 and 2) run first
     penalize: [both]
   - algo: qrdqn
     config: acrobot

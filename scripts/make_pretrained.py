@@ -5,9 +5,9 @@
 For every complete cell of each sweep folder: write the policy state in the shipped format
 (``robustdrl.pretrained``) to ``src/robustdrl/pretrained_models/EXPERIMENT/MODEL.safetensors``,
 reload it exactly as users will (checksum included), and measure its nominal return over
-``--episodes`` episodes (episode i uses seed i, the sweep's seeds). The index records that figure
-with a 95% percentile-bootstrap CI, beside the full-precision return the sweep measured on the same
-episodes, so the effect of float16 storage is visible. The sweep's robustness rows of every model
+``--episodes`` Gymnasium episodes (episode i uses seed i). The index records that figure with a 95%
+percentile-bootstrap CI, beside the sweep's own nominal figure (JAX-native env, other initial
+states). The sweep's robustness rows of every model
 go to ``EXPERIMENT/robustness.csv.gz`` (for ``robustdrl plot pretrained:NAME``). Finally prints the
 README's table of nominal returns.
 """
@@ -87,12 +87,13 @@ def main(argv: list[str] | None = None) -> int:
             index["models"][f"{experiment}/{name}"]["nominal"] = {
                 "episodes": args.episodes, "seed": 0, "mean": round(float(returns.mean()), 3),
                 "std": round(float(returns.std()), 3), "ci95": [round(low, 3), round(high, 3)],
-                "sweep_mean_float32": None if sweep_mean is None else round(sweep_mean, 3),
+                # the sweep's own nominal evaluation (JAX-native env: other initial states)
+                "sweep_mean": None if sweep_mean is None else round(sweep_mean, 3),
                 "sweep_episodes": int(len(at_nominal)),
             }
             runs.atomic_write_json(index_path, index)
             robustness.append(table.assign(model=name))
-            print(f"{experiment}/{name}: {returns.mean():.1f} [{low:.1f}, {high:.1f}]  (sweep float32: {sweep_mean})", flush=True)
+            print(f"{experiment}/{name}: {returns.mean():.1f} [{low:.1f}, {high:.1f}]  (sweep: {sweep_mean})", flush=True)
         if robustness:
             rows = pd.concat(robustness, ignore_index=True)
             runs.atomic_write_bytes(folder / ROBUSTNESS_FILE, gzip.compress(rows.to_csv(index=False).encode(), mtime=0))

@@ -98,10 +98,13 @@ def test_alpha_zero_is_plain_qrdqn_exactly():
     )
     buffer = replay_add(replay_init(n, (3,)), data)
     states = {}
+    # One compilation for both agents: α and penalize are leaves of the state.
+    phase = jax.jit(lambda state, buffer: qrdqn.train_phase(state, buffer, jnp.int32(1), n_updates=5, config=CFG,
+                                                            n_actions=N_ACTIONS))
     for name, (alpha, penalize) in {"alpha0": (0.0, "both"), "none": (3.0, "none")}.items():
         state = qrdqn.init(jax.random.PRNGKey(3), (3,), N_ACTIONS, CFG, alpha, penalize)
         for _ in range(3):
-            state, _ = qrdqn.train_phase(state, buffer, jnp.int32(1), n_updates=5, config=CFG, n_actions=N_ACTIONS)
+            state, _ = phase(state, buffer)
         states[name] = state
     for a, b in zip(jax.tree.leaves(states["alpha0"].params), jax.tree.leaves(states["none"].params), strict=True):
         np.testing.assert_array_equal(a, b)

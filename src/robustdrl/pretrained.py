@@ -7,9 +7,9 @@ run folder is: ``robustdrl.load``, ``Agent.load``, ``evaluate_robustness``, ``ro
 ``robustdrl plot`` (its robustness table from the sweep that made it).
 
 What is stored: only the state the evaluation policy reads (``Agent.policy_fields``: QR-DQN's
-online network and α, PPO's network and observation statistics), weight matrices as float16 and
-everything else as float32, in one safetensors file per model whose SHA-256 is recorded in
-``index.json`` and checked on every load. The index also holds each model's full run description
+online network and α, PPO's network and observation statistics), as float32 — bit for bit the
+trained agent's — in one safetensors file per model whose SHA-256 is recorded in ``index.json`` and
+checked on every load. The index also holds each model's full run description
 (algo, env, α, penalize, seed, config, library versions) and its nominal return, measured from the
 shipped file itself: ``robustdrl evaluate pretrained:NAME`` reproduces it exactly. A loaded
 pretrained agent predicts; it has no replay buffer, optimiser state or critics to continue training.
@@ -83,14 +83,12 @@ def pretrained_info(name: str) -> dict[str, Any]:
 
 
 def _storage_template(policy: Any) -> Any:
-    """The stored dtypes: weight matrices (ndim ≥ 2) as float16, everything else unchanged."""
+    """The stored arrays: the policy state as it is (float32). Rounding weights to float16 would
+    halve the files but changed the nominal return of 18 of the 50 CartPole agents (by up to 22
+    points), so the shipped agents would no longer be the ones the reports describe."""
     import jax
 
-    def cast(leaf):
-        array = np.asarray(jax.device_get(leaf))
-        return array.astype(np.float16) if array.dtype == np.float32 and array.ndim >= 2 else array
-
-    return jax.tree.map(cast, policy)
+    return jax.tree.map(lambda leaf: np.asarray(jax.device_get(leaf)), policy)
 
 
 def load_pretrained(name: str, env: Any = None):

@@ -1,0 +1,115 @@
+"""The shipped pretrained models: checksums, loading, listed nominal returns, CLI, bad input."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+
+import numpy as np
+import pytest
+
+from robustdrl import load
+from robustdrl.cli import run
+from robustdrl.errors import RunFolderError
+from robustdrl.evaluation import evaluate_policy
+from robustdrl.pretrained import PREFIX, data_dir, list_pretrained, load_pretrained, pretrained_info
+
+NAMES = list_pretrained()
+
+
+def representatives() -> list[str]:
+    """One model per (experiment, algo, penalize): cheap enough for the default suite."""
+    seen, chosen = set(), []
+    for name in NAMES:
+        run_info = pretrained_info(name)["run"]
+        key = (name.split("/")[0], run_info["algo"], run_info["penalize"])
+        if key not in seen:
+            seen.add(key)
+            chosen.append(name)
+    return chosen
+
+
+def check_nominal(name: str) -> None:
+    entry = pretrained_info(name)
+    nominal = entry["nominal"]
+    agent = load(PREFIX + name)
+    result = evaluate_policy(agent, entry["run"]["env_id"], episodes=nominal["episodes"], seed=nominal["seed"])
+    low, high = nominal["ci95"]
+    assert low <= result["mean"] <= high, (name, result["mean"], nominal)
+    # The listed figure was measured from this very file on these episodes: it must come back exactly.
+    assert result["mean"] == pytest.approx(nominal["mean"], abs=1e-3), (name, result["mean"], nominal)
+
+
+def test_the_index_lists_models_of_the_paper_experiments():
+    experiments = {n.split("/")[0] for n in NAMES}
+    assert {"cartpole", "acrobot"} <= experiments
+    cartpole = [pretrained_info(n)["run"] for n in list_pretrained("cartpole")]
+    assert {r["algo"] for r in cartpole} == {"qrdqn", "ppo"}
+    assert {r["penalize"] for r in cartpole if r["algo"] == "qrdqn"} == {"both", "train", "test"}
+    assert sorted({r["seed"] for r in cartpole}) == [0, 1, 2, 3, 4]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_file_matches_its_checksum(name):
+    entry = pretrained_info(name)
+    path = data_dir() / entry["file"]
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == entry["sha256"]
+    assert path.stat().st_size < 600_000  # small files: the policy state only
+
+
+@pytest.mark.parametrize("name", representatives())
+def test_representative_models_reproduce_their_listed_nominal_return(name):
+    check_nominal(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_every_model_reproduces_its_listed_nominal_return(name):
+    check_nominal(name)
+
+
+def test_a_loaded_model_describes_its_run():
+    name = list_pretrained("cartpole")[0]
+    agent = load(PREFIX + name)
+    run_info = pretrained_info(name)["run"]
+    assert (agent.algo, agent.alpha, agent.penalize, agent.seed) == (
+        run_info["algo"], run_info["alpha"], run_info["penalize"], run_info["seed"])
+    assert agent.env_id == "CartPole-v1"
+    action, _ = agent.predict(np.zeros(4, np.float32))
+    assert action.shape == ()
+
+
+def test_a_corrupted_file_is_refused(tmp_path, monkeypatch):
+    copy = tmp_path / "pretrained_models"
+    shutil.copytree(data_dir(), copy)
+    name = list_pretrained("cartpole")[0]
+    target = copy / pretrained_info(name)["file"]
+    data = bytearray(target.read_bytes())
+    data[-10] ^= 0xFF
+    target.write_bytes(bytes(data))
+    monkeypatch.setattr("robustdrl.pretrained.data_dir", lambda: copy)
+    with pytest.raises(RunFolderError, match="SHA-256"):
+        load_pretrained(name)
+
+
+def test_an_unknown_name_is_a_one_line_error(capsys):
+    with pytest.raises(RunFolderError, match="no pretrained model"):
+        load("pretrained:cartpole/qrdqn-a99-s0")
+    assert run(["evaluate", "pretrained:nope/x"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: no pretrained model") and "\n" not in err
+    assert run(["pretrained", "nope"]) == 2
+
+
+def test_cli_lists_evaluates_and_plots_pretrained_models(tmp_path, monkeypatch, capsys):
+    assert run(["pretrained", "cartpole"]) == 0
+    listing = capsys.readouterr().out.splitlines()
+    assert len(listing) == len(list_pretrained("cartpole"))
+    name = list_pretrained("cartpole")[0]
+    monkeypatch.chdir(tmp_path)
+    assert run(["evaluate", PREFIX + name, "--param", "pole_length", "--values", "1.0,1.5", "--episodes", "2"]) == 0
+    written = list((tmp_path / "evaluation").glob("*.csv"))
+    assert len(written) == 1 and written[0].name == f"{name.replace('/', '-')}-pole_length.csv"
+    figure = tmp_path / "fig.png"
+    assert run(["plot", PREFIX + name, "--out", str(figure)]) == 0
+    assert figure.stat().st_size > 1000

@@ -122,6 +122,18 @@ def run_ours(name: str, seed: int, total: int, warmup: int, segments: int) -> di
                 update_gflops=flops / update_s / 1e9)
 
 
+def peer_model(cls, s: dict, env, seed: int, **extra):
+    """A peer's TQC (sb3-contrib's or SBX's: the same constructor) with the settings of config ``s``."""
+    lr = (lambda p: p * s["learning_rate"]) if s["linear"] else s["learning_rate"]
+    return cls(
+        "MlpPolicy", env, learning_rate=lr, buffer_size=s["buffer_size"], learning_starts=s["learning_starts"],
+        batch_size=s["batch_size"], tau=s["tau"], gamma=s["gamma"], top_quantiles_to_drop_per_net=s["drop"],
+        policy_kwargs=dict(net_arch=dict(pi=s["actor"], qf=s["critic"]), n_critics=s["n_critics"],
+                           n_quantiles=s["n_quantiles"]),
+        seed=seed, verbose=0, **extra,
+    )
+
+
 def run_sb3(name: str, seed: int, total: int, warmup: int, segments: int, threads: int) -> dict:
     import torch
     from sb3_contrib import TQC as SB3TQC
@@ -134,16 +146,8 @@ def run_sb3(name: str, seed: int, total: int, warmup: int, segments: int, thread
         a @ a
         ts.append(time.perf_counter() - t)
     torch_gflops = 2 * 256**3 / statistics.median(ts) / 1e9
-    s = settings(name)
     env = StepClock(gym.make("Hopper-v5"))
-    lr = (lambda p: p * s["learning_rate"]) if s["linear"] else s["learning_rate"]
-    model = SB3TQC(
-        "MlpPolicy", env, learning_rate=lr, buffer_size=s["buffer_size"], learning_starts=s["learning_starts"],
-        batch_size=s["batch_size"], tau=s["tau"], gamma=s["gamma"], top_quantiles_to_drop_per_net=s["drop"],
-        policy_kwargs=dict(net_arch=dict(pi=s["actor"], qf=s["critic"]), n_critics=s["n_critics"],
-                           n_quantiles=s["n_quantiles"]),
-        seed=seed, device="cpu", verbose=0,
-    )
+    model = peer_model(SB3TQC, settings(name), env, seed, device="cpu")
     model.learn(total)
     rate, rates = rate_after(env.times, warmup, segments)
     return dict(impl="sb3-contrib", config=name, steps_per_s=rate, segment_rates=rates, torch_threads=threads,
@@ -153,16 +157,8 @@ def run_sb3(name: str, seed: int, total: int, warmup: int, segments: int, thread
 def run_sbx(name: str, seed: int, total: int, warmup: int, segments: int) -> dict:
     from sbx import TQC as SBXTQC
 
-    s = settings(name)
     env = StepClock(gym.make("Hopper-v5"))
-    lr = (lambda p: p * s["learning_rate"]) if s["linear"] else s["learning_rate"]
-    model = SBXTQC(
-        "MlpPolicy", env, learning_rate=lr, buffer_size=s["buffer_size"], learning_starts=s["learning_starts"],
-        batch_size=s["batch_size"], tau=s["tau"], gamma=s["gamma"], top_quantiles_to_drop_per_net=s["drop"],
-        policy_kwargs=dict(net_arch=dict(pi=s["actor"], qf=s["critic"]), n_critics=s["n_critics"],
-                           n_quantiles=s["n_quantiles"]),
-        seed=seed, verbose=0,
-    )
+    model = peer_model(SBXTQC, settings(name), env, seed)
     model.learn(total)
     rate, rates = rate_after(env.times, warmup, segments)
     return dict(impl="sbx", config=name, steps_per_s=rate, segment_rates=rates)

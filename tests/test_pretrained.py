@@ -12,7 +12,14 @@ from robustdrl import load
 from robustdrl.cli import run
 from robustdrl.errors import RunFolderError
 from robustdrl.evaluation import evaluate_policy
-from robustdrl.pretrained import PREFIX, data_dir, list_pretrained, load_pretrained, pretrained_info
+from robustdrl.pretrained import (
+    PREFIX,
+    data_dir,
+    export_policy,
+    list_pretrained,
+    load_pretrained,
+    pretrained_info,
+)
 
 NAMES = list_pretrained()
 
@@ -77,6 +84,18 @@ def test_a_loaded_model_describes_its_run():
     assert agent.env_id == "CartPole-v1"
     action, _ = agent.predict(np.zeros(4, np.float32))
     assert action.shape == ()
+
+
+def test_re_exporting_a_shipped_model_keeps_its_file_and_checksum(tmp_path):
+    # safetensors orders its metadata by hash: a rewrite would change the bytes of the same policy.
+    name = list_pretrained("acrobot")[0]
+    entry = pretrained_info(name)
+    target = tmp_path / "model.safetensors"
+    shutil.copy(data_dir() / entry["file"], target)
+    assert export_policy(load(PREFIX + name), target) == entry["sha256"]
+    # A different policy over the same path is written.
+    other = list_pretrained("acrobot")[1]
+    assert export_policy(load(PREFIX + other), target) != entry["sha256"]
 
 
 def test_a_corrupted_file_is_refused(tmp_path, monkeypatch):

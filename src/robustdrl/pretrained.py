@@ -123,8 +123,29 @@ def export_policy(agent, path: Path) -> str:
     from safetensors.numpy import save
 
     flat = runs.flatten_pytree(_storage_template(jax.device_get(agent.policy_state())))
-    runs.atomic_write_bytes(path, save(flat, metadata={"algo": agent.algo, "format": "robustdrl-pretrained-1"}))
+    metadata = {"algo": agent.algo, "format": "robustdrl-pretrained-1"}
+    if not _same_contents(path, flat, metadata):
+        # safetensors writes its metadata in hash-map order, so re-exporting the same policy gives
+        # other bytes (and another checksum): an unchanged file is kept as it is.
+        runs.atomic_write_bytes(path, save(flat, metadata=metadata))
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _same_contents(path: Path, flat: dict, metadata: dict) -> bool:
+    from safetensors import safe_open
+    from safetensors.numpy import load
+
+    if not path.is_file():
+        return False
+    try:
+        data = path.read_bytes()
+        stored = load(data)
+        with safe_open(str(path), "np") as handle:
+            stored_metadata = handle.metadata()
+    except Exception:  # unreadable: rewrite it
+        return False
+    return (stored_metadata == metadata and sorted(stored) == sorted(flat)
+            and all(stored[k].dtype == flat[k].dtype and np.array_equal(stored[k], flat[k]) for k in flat))
 
 
 def robustness_table(name: str):

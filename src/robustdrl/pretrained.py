@@ -132,20 +132,19 @@ def export_policy(agent, path: Path) -> str:
 
 
 def _same_contents(path: Path, flat: dict, metadata: dict) -> bool:
-    from safetensors import safe_open
-    from safetensors.numpy import load
+    """Whether the safetensors file at ``path`` holds exactly ``flat`` (names, dtypes, values) and ``metadata``."""
+    from safetensors import SafetensorError, safe_open
 
     if not path.is_file():
         return False
     try:
-        data = path.read_bytes()
-        stored = load(data)
         with safe_open(str(path), "np") as handle:
-            stored_metadata = handle.metadata()
-    except Exception:  # unreadable: rewrite it
+            if handle.metadata() != metadata or sorted(handle.keys()) != sorted(flat):
+                return False
+            stored = {k: handle.get_tensor(k) for k in flat}
+            return all(stored[k].dtype == flat[k].dtype and np.array_equal(stored[k], flat[k]) for k in flat)
+    except (SafetensorError, OSError):  # unreadable: rewrite it
         return False
-    return (stored_metadata == metadata and sorted(stored) == sorted(flat)
-            and all(stored[k].dtype == flat[k].dtype and np.array_equal(stored[k], flat[k]) for k in flat))
 
 
 def robustness_table(name: str):

@@ -24,45 +24,33 @@ from robustdrl.replay import Transition  # noqa: E402
 OBS_DIM, ACTION_DIM, BATCH = 3, 1, 8
 
 
-def _to_torch_linear(linear, kernel, bias) -> None:
-    linear.weight.data = torch.tensor(np.asarray(kernel).T.copy())
-    linear.bias.data = torch.tensor(np.asarray(bias).copy())
-
-
-def _load_actor(sb3_actor, actor_params) -> None:
+def _actor_layers(sb3_actor, actor_params):
+    """(torch Linear, our kernel, our bias) for every layer of the actor."""
     p = actor_params["params"]
-    _to_torch_linear(sb3_actor.latent_pi[0], p["MLP_0"]["Dense_0"]["kernel"], p["MLP_0"]["Dense_0"]["bias"])
-    _to_torch_linear(sb3_actor.latent_pi[2], p["MLP_0"]["Dense_1"]["kernel"], p["MLP_0"]["Dense_1"]["bias"])
-    _to_torch_linear(sb3_actor.mu, p["Dense_0"]["kernel"], p["Dense_0"]["bias"])
-    _to_torch_linear(sb3_actor.log_std, p["Dense_1"]["kernel"], p["Dense_1"]["bias"])
+    ours = [p["MLP_0"]["Dense_0"], p["MLP_0"]["Dense_1"], p["Dense_0"], p["Dense_1"]]
+    linears = [sb3_actor.latent_pi[0], sb3_actor.latent_pi[2], sb3_actor.mu, sb3_actor.log_std]
+    return [(linear, layer["kernel"], layer["bias"]) for linear, layer in zip(linears, ours, strict=True)]
 
 
-def _critic_layers(critic_params):
+def _critic_layers(sb3_critic, critic_params):
+    """(torch Linear, our kernel, our bias) for every layer of every critic of the ensemble."""
     (ensemble,) = critic_params["params"].values()
-    return [ensemble["MLP_0"][f"Dense_{i}"] for i in range(3)]
+    ours = [ensemble["MLP_0"][f"Dense_{i}"] for i in range(3)]
+    return [(net[torch_index], layer["kernel"][c], layer["bias"][c])
+            for c, net in enumerate(sb3_critic.q_networks)
+            for layer, torch_index in zip(ours, (0, 2, 4), strict=True)]
 
 
-def _load_critic(sb3_critic, critic_params) -> None:
-    for c, net in enumerate(sb3_critic.q_networks):
-        for layer, torch_index in zip(_critic_layers(critic_params), (0, 2, 4), strict=True):
-            _to_torch_linear(net[torch_index], layer["kernel"][c], layer["bias"][c])
+def _load(layers) -> None:
+    for linear, kernel, bias in layers:
+        linear.weight.data = torch.tensor(np.asarray(kernel).T.copy())
+        linear.bias.data = torch.tensor(np.asarray(bias).copy())
 
 
-def _assert_actor_equal(sb3_actor, actor_params) -> None:
-    p = actor_params["params"]
-    pairs = [(sb3_actor.latent_pi[0], p["MLP_0"]["Dense_0"]), (sb3_actor.latent_pi[2], p["MLP_0"]["Dense_1"]),
-             (sb3_actor.mu, p["Dense_0"]), (sb3_actor.log_std, p["Dense_1"])]
-    for linear, ours in pairs:
-        np.testing.assert_allclose(linear.weight.detach().numpy().T, ours["kernel"], rtol=1e-3, atol=2e-5)
-        np.testing.assert_allclose(linear.bias.detach().numpy(), ours["bias"], rtol=1e-3, atol=2e-5)
-
-
-def _assert_critic_equal(sb3_critic, critic_params) -> None:
-    for c, net in enumerate(sb3_critic.q_networks):
-        for layer, torch_index in zip(_critic_layers(critic_params), (0, 2, 4), strict=True):
-            np.testing.assert_allclose(net[torch_index].weight.detach().numpy().T, layer["kernel"][c],
-                                       rtol=1e-3, atol=2e-5)
-            np.testing.assert_allclose(net[torch_index].bias.detach().numpy(), layer["bias"][c], rtol=1e-3, atol=2e-5)
+def _assert_equal(layers) -> None:
+    for linear, kernel, bias in layers:
+        np.testing.assert_allclose(linear.weight.detach().numpy().T, kernel, rtol=1e-3, atol=2e-5)
+        np.testing.assert_allclose(linear.bias.detach().numpy(), bias, rtol=1e-3, atol=2e-5)
 
 
 def _batch(rng: np.random.Generator) -> Transition:
@@ -98,9 +86,9 @@ def test_three_updates_match_sb3_contrib(n_critics, monkeypatch):
         device="cpu", seed=0,
     )
     model.set_logger(configure(None, []))
-    _load_actor(model.actor, state.actor_params)
-    _load_critic(model.critic, state.critic_params)
-    _load_critic(model.critic_target, state.target_critic_params)
+    _load(_actor_layers(model.actor, state.actor_params))
+    _load(_critic_layers(model.critic, state.critic_params))
+    _load(_critic_layers(model.critic_target, state.target_critic_params))
 
     noise: list[np.ndarray] = []
     # sb3-contrib draws the actor's sample first, then the target's: feed it ours in that order.
@@ -134,8 +122,8 @@ def test_three_updates_match_sb3_contrib(n_critics, monkeypatch):
         np.testing.assert_allclose(metrics["loss"], logged["train/critic_loss"], rtol=1e-4, err_msg=f"step {step}")
         np.testing.assert_allclose(metrics["actor_loss"], logged["train/actor_loss"], rtol=1e-3, atol=1e-5,
                                    err_msg=f"step {step}")
-        _assert_critic_equal(model.critic, state.critic_params)
-        _assert_critic_equal(model.critic_target, state.target_critic_params)
-        _assert_actor_equal(model.actor, state.actor_params)
+        _assert_equal(_critic_layers(model.critic, state.critic_params))
+        _assert_equal(_critic_layers(model.critic_target, state.target_critic_params))
+        _assert_equal(_actor_layers(model.actor, state.actor_params))
         np.testing.assert_allclose(float(model.log_ent_coef.detach()[0]), float(state.log_temperature),
                                    rtol=1e-4, atol=1e-7)

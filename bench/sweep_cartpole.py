@@ -34,7 +34,8 @@ def worker(args: argparse.Namespace) -> None:
 
     agents = agent_grid(args.seeds, args.alphas, "both")[args.worker_index :: args.workers]
     started = time.perf_counter()
-    result = train_many("qrdqn", "CartPole-v1", "cartpole", agents=agents, total_timesteps=args.steps)
+    result = train_many("qrdqn", "CartPole-v1", "cartpole", agents=agents, total_timesteps=args.steps,
+                        group_size=args.group_size or None)
     trained = time.perf_counter()
     values = list(np.linspace(args.grid_low, args.grid_high, args.grid_count))
     table = evaluate_many(result, "pole_length", values, episodes=args.episodes)
@@ -56,6 +57,8 @@ def main() -> None:
     parser.add_argument("--grid-count", type=int, default=16)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--group-size", type=int, default=1,
+                        help="agents vmapped side by side within a worker (0: all of its agents at once)")
     parser.add_argument("--gym-runs", type=int, default=0, help="time N Gymnasium-path runs and extrapolate")
     parser.add_argument("--peer", action="store_true", help="time one sb3-contrib run and extrapolate")
     parser.add_argument("--csv", help="write the merged evaluation table here")
@@ -77,7 +80,7 @@ def main() -> None:
             if args.workers > 1:
                 env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + SINGLE_THREAD_XLA).strip()
             cmd = [sys.executable, __file__, "--worker-index", str(index), "--worker-dir", tmp,
-                   "--workers", str(args.workers), "--steps", str(args.steps), "--episodes", str(args.episodes),
+                   "--workers", str(args.workers), "--group-size", str(args.group_size), "--steps", str(args.steps), "--episodes", str(args.episodes),
                    "--grid-low", str(args.grid_low), "--grid-high", str(args.grid_high),
                    "--grid-count", str(args.grid_count), "--seeds", *map(str, args.seeds),
                    "--alphas", *map(str, args.alphas)]
@@ -98,7 +101,7 @@ def main() -> None:
         table.to_csv(args.csv, index=False)
 
     print(f"\n{n_agents} agents x {args.steps} steps + {args.grid_count} pole lengths x {args.episodes} episodes, "
-          f"{args.workers} worker process(es)")
+          f"{args.workers} worker process(es), group size {args.group_size or 'all'}")
     for i, t in enumerate(timings):
         print(f"  worker {i}: {t['agents']} agents, train {t['train_s']:.1f} s, grid {t['eval_s']:.1f} s, "
               f"peak RSS {t['rss_mb']:.0f} MB")

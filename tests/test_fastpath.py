@@ -46,6 +46,18 @@ def test_same_seed_same_numbers(sweep):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
 
 
+def test_groups_run_in_order_with_the_same_numbers(sweep):
+    # Groups of 3, 3 and 2 agents (the last compiles again) stack back in the sweep's order.
+    grouped = train_many("qrdqn", "CartPole-v1", "cartpole", agents=sweep.agents, total_timesteps=640,
+                         group_size=3, **TINY)
+    assert grouped.agents == sweep.agents
+    np.testing.assert_array_equal(grouped.curve_returns, sweep.curve_returns)
+    np.testing.assert_array_equal(grouped.curve_episodes, sweep.curve_episodes)
+    for a, b in zip(jax.tree.leaves(grouped.states), jax.tree.leaves(sweep.states), strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
 def test_evaluate_many_table_and_agent_round_trip(sweep, tmp_path):
     table = evaluate_many(sweep, "pole_length", [0.5, 1.0, 2.0], episodes=3)
     assert list(table.columns) == RESULT_COLUMNS
@@ -76,6 +88,9 @@ def test_bad_inputs():
         train_many("qrdqn", "CartPole-v1", total_timesteps=10, **TINY)
     with pytest.raises(InvalidInputError, match="discrete"):
         train_many("qrdqn", "Pendulum-v1", total_timesteps=100)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(InvalidInputError, match="group_size"):
+            train_many("qrdqn", "CartPole-v1", total_timesteps=100, group_size=bad, **TINY)
 
 
 # -- TQC, SAC and PPO on the fast path (same agent code as their host loops) --------------------

@@ -340,6 +340,7 @@ def train_many(
     total_timesteps: int = 50_000,
     env_params: dict[str, Any] | None = None,
     agents: list[dict[str, Any]] | None = None,
+    group_size: int | None = None,
     **overrides: Any,
 ) -> SweepResult:
     """Train every (seed, α, penalize) combination in one jitted, vmapped program.
@@ -354,6 +355,14 @@ def train_many(
       agents: an explicit list of {"seed", "alpha", "penalize"} instead of the grid.
       total_timesteps: env steps per agent.
       env_params: training physics (nominal by default).
+      group_size: how many agents run side by side in the vmapped program; groups of that size
+        then run one after another through the same compiled program (a smaller last group
+        compiles once more). None: all agents at once, the right choice on a GPU. On a CPU, where
+        vmapping buys no parallelism, 1 is fastest for networks whose per-agent working set
+        (weights, Adam moments, replay) overflows the cache when many agents are interleaved:
+        the 25-agent CartPole sweep trains about 20% faster than with 13 agents vmapped (see
+        ``bench/sweep_cartpole.py``). An agent's numbers do not depend on the group it ran in
+        beyond float rounding.
     """
     from robustdrl.agents.base import agent_class
     from robustdrl.configs import replace_config, resolve_named_config
@@ -373,6 +382,8 @@ def train_many(
     config_name, base = resolve_named_config(config, cls.named_configs, cls.config_class, cls.default_config_name(env_id))
     config = replace_config(base, overrides) if overrides else base
     agents = agents if agents is not None else agent_grid(seeds, alphas, penalize)
+    if group_size is not None and (not isinstance(group_size, int) or isinstance(group_size, bool) or group_size < 1):
+        raise InvalidInputError(f"group_size must be an integer >= 1 or None, got {group_size!r}")
     if not getattr(cls, "uses_risk", True):
         if any(a["alpha"] != 0 for a in agents):
             raise InvalidInputError(f"{algo} has no return distribution to penalise: alphas must be [0]")
@@ -384,7 +395,16 @@ def train_many(
     alpha_train = jnp.stack([r.alpha_train for r in risk])
     alpha_test = jnp.stack([r.alpha_test for r in risk])
     program = jax.jit(jax.vmap(run, in_axes=(0, 0, 0, None)))
-    states, (returns, episodes) = program(keys, alpha_train, alpha_test, physics)
+    size = len(agents) if group_size is None else group_size
+    outputs = []
+    for i in range(0, len(agents), size):
+        # Waiting for each group keeps one group's working set in the cache at a time (XLA would
+        # otherwise run the dispatched groups concurrently on the same cores).
+        outputs.append(jax.block_until_ready(
+            program(keys[i:i + size], alpha_train[i:i + size], alpha_test[i:i + size], physics)))
+    if len(outputs) > 1:
+        outputs = [jax.tree.map(lambda *parts: jnp.concatenate(parts), *outputs)]
+    states, (returns, episodes) = outputs[0]
     states = jax.block_until_ready(states)
     return SweepResult(algo, env_id, config, config_name, total_timesteps, agents, states, steps,
                        np.asarray(returns, np.float64), np.asarray(episodes))

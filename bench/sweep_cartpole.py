@@ -27,9 +27,38 @@ from pathlib import Path
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
+def update_flops(config) -> float:
+    """Matmul FLOPs of one QR-DQN update of ``config`` on CartPole (4 observations, 2 actions).
+
+    Per sample, a forward pass costs F = 2·Σ in·out over the layers. An update runs the target
+    network forward on s' (F), the online network forward on s (F) and back (2F, less the first
+    layer's gradient with respect to its input, which is not needed).
+    """
+    widths = [4, *config.hidden, 2 * config.n_quantiles]
+    forward = 2 * sum(a * b for a, b in zip(widths[:-1], widths[1:], strict=False))
+    return config.batch_size * (4 * forward - 2 * widths[0] * widths[1])
+
+
+def matmul_gflops(seconds: float = 1.0) -> float:
+    """This process's rate on the update's dominant product: chained 64×256×256 matmuls."""
+    import jax
+    import jax.numpy as jnp
+
+    x = jax.random.normal(jax.random.PRNGKey(0), (64, 256))
+    w = jax.random.normal(jax.random.PRNGKey(1), (256, 256)) / 16
+    chain = jax.jit(lambda x: jax.lax.fori_loop(0, 200, lambda i, y: jnp.tanh(y @ w), x))
+    jax.block_until_ready(chain(x))
+    runs, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        jax.block_until_ready(chain(x))
+        runs += 1
+    return runs * 200 * 2 * 64 * 256 * 256 / (time.perf_counter() - start) / 1e9
+
+
 def worker(args: argparse.Namespace) -> None:
     import numpy as np
 
+    from robustdrl.agents.qrdqn import CONFIGS
     from robustdrl.fastpath import agent_grid, evaluate_many, train_many
 
     agents = agent_grid(args.seeds, args.alphas, "both")[args.worker_index :: args.workers]
@@ -42,9 +71,12 @@ def worker(args: argparse.Namespace) -> None:
     done = time.perf_counter()
     out = Path(args.worker_dir)
     table.to_csv(out / f"table-{args.worker_index}.csv", index=False)
+    config = CONFIGS["cartpole"]
+    updates = int(np.asarray(result.states.n_updates).sum())
     (out / f"timing-{args.worker_index}.json").write_text(json.dumps(
         {"agents": len(agents), "train_s": trained - started, "eval_s": done - trained,
-         "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+         "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+         "updates": updates, "update_flops": update_flops(config), "matmul_gflops": matmul_gflops()}))
 
 
 def main() -> None:
@@ -105,6 +137,11 @@ def main() -> None:
     for i, t in enumerate(timings):
         print(f"  worker {i}: {t['agents']} agents, train {t['train_s']:.1f} s, grid {t['eval_s']:.1f} s, "
               f"peak RSS {t['rss_mb']:.0f} MB")
+        floor = t["updates"] * t["update_flops"] / (t["matmul_gflops"] * 1e9)
+        print(f"    {t['updates']} updates x {t['update_flops'] / 1e6:.1f} MFLOP of matmuls: "
+              f"{t['updates'] * t['update_flops'] / t['train_s'] / 1e9:.1f} GFLOP/s achieved in training "
+              f"(compilation and acting included) vs {t['matmul_gflops']:.1f} GFLOP/s for chained 64x256x256 "
+              f"matmuls in the same process: the matmuls alone need >= {floor:.0f} s")
     print(f"wall time (sweep + grid, compilation included): {wall:.1f} s = {wall / n_agents:.1f} s per agent")
     print(f"peak RSS of the largest worker: {peak_children:.0f} MB")
     nominal = table[(table["value"] - 1.0).abs() < 1e-6]

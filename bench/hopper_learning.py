@@ -45,6 +45,34 @@ def evaluate(predict, episodes: int) -> tuple[float, float]:
     return float(np.mean(returns)), float(np.std(returns))
 
 
+def summarize(tables) -> None:
+    """Per implementation: each complete run's final and last-three-evaluations mean; then the
+    difference of the means over seeds, with a Welch t-test and a bootstrap 95% CI over seeds."""
+    from scipy import stats
+
+    last = max(int(t["step"].max()) for t in tables)
+    finals: dict[str, list[float]] = {}
+    for table in sorted(tables, key=lambda t: (t["impl"].iloc[0], int(t["seed"].iloc[0]))):
+        impl, seed = table["impl"].iloc[0], int(table["seed"].iloc[0])
+        if int(table["step"].max()) < last:
+            print(f"{impl} seed {seed}: stopped at {int(table['step'].max())} steps, left out of the summary")
+            continue
+        final, tail = float(table["mean"].iloc[-1]), float(table["mean"].iloc[-3:].mean())
+        finals.setdefault(impl, []).append(final)
+        print(f"{impl} seed {seed}: final {final:.0f}, mean of the last 3 evaluations {tail:.0f}")
+    for impl, values in finals.items():
+        print(f"{impl}: {len(values)} seeds, final return mean {np.mean(values):.0f} (std over seeds "
+              f"{np.std(values, ddof=1) if len(values) > 1 else float('nan'):.0f})")
+    if len(finals.get("ours", [])) > 1 and len(finals.get("sb3", [])) > 1:
+        ours, peer = np.array(finals["ours"]), np.array(finals["sb3"])
+        test = stats.ttest_ind(ours, peer, equal_var=False)
+        rng = np.random.default_rng(0)
+        diffs = [rng.choice(ours, ours.size).mean() - rng.choice(peer, peer.size).mean() for _ in range(10_000)]
+        low, high = np.percentile(diffs, [2.5, 97.5])
+        print(f"ours - sb3-contrib, final return: {ours.mean() - peer.mean():+.0f} "
+              f"(bootstrap 95% CI over seeds [{low:+.0f}, {high:+.0f}]; Welch t-test p = {test.pvalue:.2f})")
+
+
 def plot(paths: list[str], out: str) -> int:
     import matplotlib
 
@@ -54,12 +82,17 @@ def plot(paths: list[str], out: str) -> int:
 
     from robustdrl.runs import atomic_write_bytes
 
-    figure, axis = plt.subplots(figsize=(6, 4))
-    for path in paths:
-        table = pd.read_csv(path)
-        label = f"{'robustdrl' if table['impl'].iloc[0] == 'ours' else 'sb3-contrib'} TQC, seed {table['seed'].iloc[0]}"
-        axis.plot(table["step"], table["mean"], marker="o", label=label)
-        axis.fill_between(table["step"], table["mean"] - table["std"], table["mean"] + table["std"], alpha=0.2)
+    tables = [pd.read_csv(path) for path in paths]
+    figure, axis = plt.subplots(figsize=(7, 4.5))
+    colours = {"ours": plt.get_cmap("Blues"), "sb3": plt.get_cmap("Oranges")}
+    for table in tables:
+        impl, seed = table["impl"].iloc[0], int(table["seed"].iloc[0])
+        colour = colours[impl](0.45 + 0.12 * (seed % 5))
+        label = f"{'robustdrl' if impl == 'ours' else 'sb3-contrib'} TQC, seed {seed}"
+        axis.plot(table["step"], table["mean"], marker="o", color=colour, label=label)
+        axis.fill_between(table["step"], table["mean"] - table["std"], table["mean"] + table["std"],
+                          color=colour, alpha=0.15)
+    summarize(tables)
     axis.set_xlabel("env steps")
     axis.set_ylabel("return (10 evaluation episodes, mean ± std)")
     axis.set_title("Hopper-v5, tqc-default")

@@ -1,5 +1,8 @@
 """The fully jitted, vmapped training loop on JAX-native envs."""
 
+import subprocess
+import sys
+
 import jax
 import numpy as np
 import pytest
@@ -142,6 +145,17 @@ def test_sac_fast_path_and_its_bad_inputs():
         train_many("sac", "Pendulum-v1", alphas=[1.0], total_timesteps=60, **SAC_TINY)
     with pytest.raises(InvalidInputError, match="continuous"):
         train_many("tqc", "CartPole-v1", total_timesteps=60)
+
+
+def test_many_ppo_agents_with_full_size_networks_do_not_deadlock():
+    # XLA:CPU deadlocked on concurrent batched QR decompositions (the vmapped orthogonal init of
+    # 8 PPO agents with 256:256 networks); run in a child process so a regression fails, not hangs.
+    code = ("from robustdrl.fastpath import train_many; "
+            "r = train_many('ppo', 'Acrobot-v1', 'ppo-acrobot', seeds=list(range(8)), total_timesteps=64, "
+            "n_envs=2, n_steps=32, n_epochs=1, batch_size=64); print(r.curve_returns.shape)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "(8, 1)"
 
 
 PPO_TINY = dict(n_envs=4, n_steps=16, n_epochs=2, batch_size=32, hidden=(16,))

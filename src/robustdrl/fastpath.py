@@ -153,7 +153,8 @@ def _soft_actor_critic_pieces(env: NativeEnv, config: Any, head: tqc.CriticHead,
 
 
 def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: int):
-    """A pure function (key, α_train, α_test, physics) -> (final state, curve) for one agent."""
+    """Pure functions for one agent: init (key, α_train, α_test) -> state and run (state, key,
+    α_train, α_test, physics) -> (final state, curve); plus the env step ending each phase."""
     freq = pieces.train_freq
     n_phases = total_timesteps // freq
     if n_phases < 1:
@@ -162,9 +163,11 @@ def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: in
     warm_phases = min(pieces.learning_starts // freq, n_phases)
     capacity = min(pieces.buffer_size, n_phases * freq)
 
-    def run(key, alpha_train, alpha_test, physics):
-        init_key, env_key, loop_key = jax.random.split(key, 3)
-        state = pieces.init(init_key, alpha_train, alpha_test)
+    def init(key, alpha_train, alpha_test):
+        return pieces.init(jax.random.split(key, 3)[0], alpha_train, alpha_test)
+
+    def run(state, key, alpha_train, alpha_test, physics):
+        _, env_key, loop_key = jax.random.split(key, 3)
         buffer = replay_init(capacity, (env.obs_dim,), pieces.action_shape, pieces.action_dtype)
         env_state, obs = env.reset(env_key, physics)
 
@@ -201,11 +204,11 @@ def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: in
         return carry[0], curve
 
     steps = (np.arange(n_phases) + 1) * freq
-    return run, steps
+    return init, run, steps
 
 
 def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int):
-    """PPO's host loop as a pure function (key, α_train, α_test, physics) -> (state, curve); α unused."""
+    """PPO's host loop as pure functions init and run, as :func:`_off_policy_run`; α unused."""
     n_envs, n_steps = config.n_envs, config.n_steps
     n_rollouts = math.ceil(total_timesteps / (n_envs * n_steps))
     continuous = not env.discrete
@@ -220,9 +223,11 @@ def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int):
     def scheduled(initial: float, kind: str, progress_remaining):
         return initial * jnp.maximum(progress_remaining, 0.0) if kind == "linear" else jnp.float32(initial)
 
-    def run(key, alpha_train, alpha_test, physics):
-        init_key, env_key, loop_key = jax.random.split(key, 3)
-        state = ppo.init(init_key, (env.obs_dim,), action_dim, continuous, config)
+    def init(key, alpha_train, alpha_test):
+        return ppo.init(jax.random.split(key, 3)[0], (env.obs_dim,), action_dim, continuous, config)
+
+    def run(state, key, alpha_train, alpha_test, physics):
+        _, env_key, loop_key = jax.random.split(key, 3)
         env_states, raw_obs = reset_many(jax.random.split(env_key, n_envs), physics)
         obs_stats = state.obs_stats
         if config.normalize_obs:  # the reset observations enter the statistics first, as on the host
@@ -279,7 +284,7 @@ def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int):
         return carry[0], curve
 
     steps = (np.arange(n_rollouts) + 1) * n_envs * n_steps
-    return run, steps
+    return init, run, steps
 
 
 def _policy(algo: str, env: NativeEnv, config: Any) -> Callable[[Any, jax.Array], jax.Array]:
@@ -389,12 +394,19 @@ def train_many(
             raise InvalidInputError(f"{algo} has no return distribution to penalise: alphas must be [0]")
         agents = [{**a, "penalize": "none"} for a in agents]  # as the sweep records these agents
     physics = env.physics(**(env_params or {}))
-    run, steps = _make_run(algo, env, config, total_timesteps)
+    init, run, steps = _make_run(algo, env, config, total_timesteps)
     keys = jnp.stack([jax.random.PRNGKey(a["seed"]) for a in agents])
     risk = [qrdqn.risk_params(a["alpha"], a["penalize"]) for a in agents]
     alpha_train = jnp.stack([r.alpha_train for r in risk])
     alpha_test = jnp.stack([r.alpha_test for r in risk])
-    program = jax.jit(jax.vmap(run, in_axes=(0, 0, 0, None)))
+    def group(keys, alpha_train, alpha_test, physics):
+        # Initial states one agent at a time: XLA:CPU (jaxlib 0.10) deadlocks when two batched
+        # QR decompositions (PPO's orthogonal initialisation, vmapped over >= 4 agents) run
+        # concurrently in one program. Initialisation is a negligible part of a run.
+        states = jax.lax.map(lambda xs: init(*xs), (keys, alpha_train, alpha_test))
+        return jax.vmap(run, in_axes=(0, 0, 0, 0, None))(states, keys, alpha_train, alpha_test, physics)
+
+    program = jax.jit(group)
     size = len(agents) if group_size is None else group_size
     outputs = []
     for i in range(0, len(agents), size):

@@ -365,7 +365,7 @@ def train_many(
         compiles once more). None: all agents at once, the right choice on a GPU. On a CPU, where
         vmapping buys no parallelism, 1 is fastest for networks whose per-agent working set
         (weights, Adam moments, replay) overflows the cache when many agents are interleaved:
-        the 25-agent CartPole sweep trains about 13% faster than with 13 agents vmapped per core
+        the 25-agent CartPole sweep trains about 15% faster than with 13 agents vmapped per core
         (see ``bench/sweep_cartpole.py``). An agent's numbers do not depend on the group it ran in
         beyond float rounding.
     """

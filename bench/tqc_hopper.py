@@ -2,7 +2,13 @@
 
     python bench/tqc_hopper.py                       # ours only, both configs
     python bench/tqc_hopper.py --peer                # + sb3-contrib TQC, side by side in the same run
-    python bench/tqc_hopper.py --peer --sbx /tmp/sbxenv   # + SBX's TQC (its package dir on PYTHONPATH)
+    python bench/tqc_hopper.py --peer --sbx /tmp/sbxenv/lib/python3.11/site-packages   # + SBX's TQC
+
+``--sbx`` is put first on the SBX child's PYTHONPATH. SBX 0.28 does not import with JAX 0.10
+(tensorflow-probability 0.25 uses a removed JAX internal), so give it a directory of its own:
+``python -m venv --system-site-packages /tmp/sbxenv && /tmp/sbxenv/bin/pip install "jax==0.4.38"
+"jaxlib==0.4.38" "flax==0.10.2" tensorflow-probability==0.25.0 dm-tree gast && /tmp/sbxenv/bin/pip
+install --no-deps sbx-rl==0.28.0``.
 
 "Train steps/s" is env steps per second of the whole training loop (act, env step, store, one
 gradient update per step) after warm-up: the first ``--warmup`` steps (random-action learning

@@ -399,21 +399,18 @@ def train_many(
     risk = [qrdqn.risk_params(a["alpha"], a["penalize"]) for a in agents]
     alpha_train = jnp.stack([r.alpha_train for r in risk])
     alpha_test = jnp.stack([r.alpha_test for r in risk])
+
     def group(keys, alpha_train, alpha_test, physics):
-        # Initial states one agent at a time: XLA:CPU (jaxlib 0.10) deadlocks when two batched
-        # QR decompositions (PPO's orthogonal initialisation, vmapped over >= 4 agents) run
-        # concurrently in one program. Initialisation is a negligible part of a run.
+        # Initial states one agent at a time: XLA:CPU (jaxlib 0.10) can deadlock when two batched
+        # QR decompositions (PPO's orthogonal initialisation vmapped over several agents; 8 hang)
+        # run concurrently in one program. Initialisation is a negligible part of a run.
         states = jax.lax.map(lambda xs: init(*xs), (keys, alpha_train, alpha_test))
         return jax.vmap(run, in_axes=(0, 0, 0, 0, None))(states, keys, alpha_train, alpha_test, physics)
 
     program = jax.jit(group)
     size = len(agents) if group_size is None else group_size
-    outputs = []
-    for i in range(0, len(agents), size):
-        # Waiting for each group keeps one group's working set in the cache at a time (XLA would
-        # otherwise run the dispatched groups concurrently on the same cores).
-        outputs.append(jax.block_until_ready(
-            program(keys[i:i + size], alpha_train[i:i + size], alpha_test[i:i + size], physics)))
+    outputs = [program(keys[i:i + size], alpha_train[i:i + size], alpha_test[i:i + size], physics)
+               for i in range(0, len(agents), size)]  # dispatched asynchronously; XLA runs them in turn
     if len(outputs) > 1:
         outputs = [jax.tree.map(lambda *parts: jnp.concatenate(parts), *outputs)]
     states, (returns, episodes) = outputs[0]

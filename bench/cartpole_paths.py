@@ -34,7 +34,7 @@ THRESHOLD = 475.0
 def late_return_fast(steps, returns, episodes, late_from: int) -> float:
     import numpy as np
 
-    mask = (steps > late_from) & (episodes > 0)
+    mask = (steps > late_from) & (episodes > 0)  # phases without an episode end hold NaN
     return float(np.sum(returns[mask] * episodes[mask]) / max(np.sum(episodes[mask]), 1))
 
 
@@ -50,7 +50,7 @@ def run_fast(seeds: list[int], alpha: float, total: int, late_from: int) -> list
     rows = []
     for i, seed in enumerate(seeds):
         rows.append({"path": "fast", "seed": seed, "final": float(finals[seed]),
-                     "late": late_return_fast(np.asarray(result.curve_steps), np.nan_to_num(result.curve_returns[i]),
+                     "late": late_return_fast(np.asarray(result.curve_steps), result.curve_returns[i],
                                               result.curve_episodes[i], late_from)})
     return rows
 

@@ -112,7 +112,8 @@ def main() -> None:
             if args.workers > 1:
                 env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + SINGLE_THREAD_XLA).strip()
             cmd = [sys.executable, __file__, "--worker-index", str(index), "--worker-dir", tmp,
-                   "--workers", str(args.workers), "--group-size", str(args.group_size), "--steps", str(args.steps), "--episodes", str(args.episodes),
+                   "--workers", str(args.workers), "--group-size", str(args.group_size),
+                   "--steps", str(args.steps), "--episodes", str(args.episodes),
                    "--grid-low", str(args.grid_low), "--grid-high", str(args.grid_high),
                    "--grid-count", str(args.grid_count), "--seeds", *map(str, args.seeds),
                    "--alphas", *map(str, args.alphas)]

@@ -30,15 +30,15 @@ OBS_DIM, ACTION_DIM = 11, 3
 
 
 def timed(f, *args, repeats: int) -> tuple[float, float]:
-    """(median seconds, XLA's flop count) of the jitted ``f`` on ``args``."""
-    jitted = jax.jit(f)
-    cost = jitted.lower(*args).compile().cost_analysis()
+    """(median seconds, XLA's flop count) of ``f`` compiled for ``args`` (compiled once, run as is)."""
+    compiled = jax.jit(f).lower(*args).compile()
+    cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
-    jax.block_until_ready(jitted(*args))
+    jax.block_until_ready(compiled(*args))
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        jax.block_until_ready(jitted(*args))
+        jax.block_until_ready(compiled(*args))
         times.append(time.perf_counter() - start)
     return statistics.median(times), float((cost or {}).get("flops", float("nan")))
 

@@ -282,6 +282,7 @@ def sweep(
     workers: Annotated[int | None, typer.Option(help="Worker processes (local) or CPUs of a local Ray (default min(2, cores)).")] = None,
     address: Annotated[str | None, typer.Option(help="Ray cluster address (with --backend ray); default: a local Ray.")] = None,
     quick: Annotated[bool, typer.Option(help="Run the file's quick: section (fewer seeds, values, steps).")] = False,
+    tier: Annotated[str | None, typer.Option(help="Run a named tier of the file's tiers: section (e.g. cpu).")] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Train and evaluate every cell of an experiment; write cells/, results.csv, results.parquet.
@@ -290,7 +291,7 @@ def sweep(
     """
     from robustdrl.experiments import load_experiment, run_sweep
 
-    spec = load_experiment(experiment, quick=quick)  # everything is checked before anything runs
+    spec = load_experiment(experiment, quick=quick, tier=tier)  # everything is checked before anything runs
     summary = run_sweep(spec, out, backend=backend, workers=workers, address=address, progress=progress)
     typer.echo(
         f"sweep {spec.name}: {summary.cells} cells, {summary.completed} run now, {summary.skipped} already done, "
@@ -342,7 +343,8 @@ FULL_COST = {
 def reproduce(
     experiment: Annotated[str, typer.Argument(help=f"One of {', '.join(REPRODUCIBLE)}.")],
     quick: Annotated[bool, typer.Option(help="Fewer seeds, grid points and steps (minutes on a laptop).")] = False,
-    out: Annotated[Path | None, typer.Option(help="Sweep folder (default results/NAME or results/NAME-quick).")] = None,
+    tier: Annotated[str | None, typer.Option(help="A named tier of the experiment (hopper, walker2d, halfcheetah: cpu).")] = None,
+    out: Annotated[Path | None, typer.Option(help="Sweep folder (default results/NAME, results/NAME-quick or results/NAME-TIER).")] = None,
     backend: Annotated[str, typer.Option(help="local or ray.")] = "local",
     workers: Annotated[int | None, typer.Option(help="Worker processes / Ray CPUs.")] = None,
     address: Annotated[str | None, typer.Option(help="Ray cluster address (with --backend ray).")] = None,
@@ -354,14 +356,14 @@ def reproduce(
 
     if experiment not in REPRODUCIBLE:
         fail(f"unknown experiment {experiment!r}; allowed: {', '.join(REPRODUCIBLE)}")
-    spec = load_experiment(experiment, quick=quick)
-    folder = out if out is not None else Path("results") / (f"{experiment}-quick" if quick else experiment)
-    if experiment in FULL_COST and not quick:
+    spec = load_experiment(experiment, quick=quick, tier=tier)
+    folder = out if out is not None else Path("results") / (f"{experiment}-{spec.tier}" if spec.tier else experiment)
+    if experiment in FULL_COST and spec.tier is None:
         typer.echo(f"note: the full {experiment} experiment is {FULL_COST[experiment]}; consider "
                    "--backend ray --address ADDR on a cluster, or --quick for a smoke run.", err=True)
     summary = run_sweep(spec, folder, backend=backend, workers=workers, address=address, progress=progress)
     report_folder = make_report(folder)
-    typer.echo(f"reproduce {experiment}{' --quick' if quick else ''}: {summary.cells} cells in {summary.seconds:.0f} s; "
+    typer.echo(f"reproduce {experiment}{f' --tier {spec.tier}' if spec.tier else ''}: {summary.cells} cells in {summary.seconds:.0f} s; "
                f"report in {report_folder / 'report.md'}")
     if summary.failures:
         raise CellsFailed(f"{len(summary.failures)} of {summary.cells} cells failed; see {folder / 'failures.csv'} "

@@ -35,6 +35,11 @@ Format (see ``experiments/cartpole.yaml`` for a full example)::
       penalize: [both]                 # keeps only these modes
       values: "0.5:2.0:8"
       episodes: 10
+    tiers:                             # optional, used by --tier NAME: named versions of the study
+      cpu:                             #   with the keys of quick: plus
+        description: why it departs    #   how it departs from the full study (shown in reports)
+        configs: {tqc: tqc-default}    #   config swaps per algo (cell ids follow the config name)
+        steps: 150000
 
 Algorithms without a distributional critic (``uses_risk = False``: SAC, PPO) ignore α and
 penalize, so multiplying them over the α grid would only repeat the same run: they run once per
@@ -55,10 +60,14 @@ from typing import Any
 
 from robustdrl.errors import InvalidInputError
 
-TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick")
+TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers")
 ALGO_KEYS = ("algo", "config", "label", "alpha", "penalize", "steps", "seeds", "overrides")
 EVALUATION_KEYS = ("param", "values", "episodes", "seed")
 QUICK_KEYS = ("seeds", "steps", "alpha", "penalize", "values", "episodes")
+# A tier may also swap configs (``configs: {tqc: tqc-default}``) and say how it departs from the
+# full study (``description``, shown in reports).
+TIER_KEYS = (*QUICK_KEYS, "configs", "description")
+_TIER_NAME = re.compile(r"^[a-z][a-z0-9-]*$")
 _ID_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
 
@@ -133,6 +142,8 @@ class Experiment:
     evaluation: EvaluationSpec
     source: str
     quick: bool = False
+    tier: str | None = None  # a named tier of the file (``quick`` for --quick), None for the full study
+    tier_description: str = ""
 
     def cells(self) -> list[Cell]:
         """envs × algos × α × penalize × seeds, in that nesting order (the order of every table)."""
@@ -149,6 +160,8 @@ class Experiment:
             "algos": [{**dataclasses.asdict(a), "alphas": list(a.alphas), "penalize": list(a.penalize),
                        "seeds": list(a.seeds)} for a in self.algos],
             "cells": [c.cell_id for c in self.cells()],
+            # Only named tiers add the key, so the normal form of full and quick studies is unchanged.
+            **({"tier": self.tier} if self.tier not in (None, "quick") else {}),
         }
 
 
@@ -297,12 +310,13 @@ def _join(prefix: str, key: str) -> str:
     return f"{prefix}.{key}" if prefix else key
 
 
-def load_experiment(path: str | Path, quick: bool = False) -> Experiment:
+def load_experiment(path: str | Path, quick: bool = False, tier: str | None = None) -> Experiment:
     """Read and fully validate an experiment file (see the module docstring for the format).
 
     Args:
       path: a YAML file, or the name of a shipped experiment (:func:`shipped_experiments`).
-      quick: apply the file's ``quick:`` section (an error if it has none).
+      quick: apply the file's ``quick:`` section (an error if it has none); the same as ``tier="quick"``.
+      tier: apply the named section of the file's ``tiers:`` (an error if it has none of that name).
 
     Every env is built once and every (env, algo entry, penalize mode) agent is constructed once,
     so everything the agent classes refuse (an unknown config field, a discrete algo on a continuous
@@ -341,17 +355,17 @@ def load_experiment(path: str | Path, quick: bool = False) -> Experiment:
     episodes = check.integer(ev.get("episodes", 20), "evaluation.episodes", 1)
     eval_seed = check.integer(ev.get("seed", 0), "evaluation.seed", 0)
 
-    quick_section: dict[str, Any] = {}
-    if "quick" in top:
-        quick_section = check.mapping(top["quick"], "quick", QUICK_KEYS)
-    if quick and "quick" not in top:
-        check.fail("quick", "--quick needs a quick: section in the file (allowed keys: " + ", ".join(QUICK_KEYS) + ")")
-    q_seeds = check.seeds(quick_section["seeds"], "quick.seeds") if "seeds" in quick_section else None
-    q_steps = check.integer(quick_section["steps"], "quick.steps", 1) if "steps" in quick_section else None
-    q_alpha = check.alphas(quick_section["alpha"], "quick.alpha") if "alpha" in quick_section else None
-    q_penalize = check.penalize(quick_section["penalize"], "quick.penalize") if "penalize" in quick_section else None
-    q_values = check.values(quick_section["values"], "quick.values") if "values" in quick_section else None
-    q_episodes = check.integer(quick_section["episodes"], "quick.episodes", 1) if "episodes" in quick_section else None
+    if quick and tier not in (None, "quick"):
+        raise InvalidInputError(f"--quick and --tier {tier} are exclusive: --quick is the tier 'quick'")
+    tier = "quick" if quick else tier
+    tiers = _read_tiers(check, top)
+    if tier is not None and tier not in tiers:
+        if tier == "quick":
+            check.fail("quick", "--quick needs a quick: section in the file (allowed keys: " + ", ".join(QUICK_KEYS) + ")")
+        allowed = ", ".join(sorted(tiers)) or "none (the file has no tiers: section)"
+        check.fail("tiers", f"has no tier {tier!r}; allowed: {allowed}")
+    reduction = tiers.get(tier, {}) if tier is not None else {}
+    q_values = reduction.get("values")
 
     algos = [_algo_entry(check, entry, f"algos[{i}]", seeds, steps)
              for i, entry in enumerate(check.items(top["algos"], "algos", "algorithm entries"))]
@@ -365,7 +379,10 @@ def load_experiment(path: str | Path, quick: bool = False) -> Experiment:
         except InvalidInputError as exc:
             check.fail(f"envs[{i}]", str(exc))
         try:
-            for key, grid in (("evaluation.values", values), ("quick.values", q_values or ())):
+            grids = [("evaluation.values", values)] + [
+                ("quick.values" if name == "quick" else f"tiers.{name}.values", t["values"])
+                for name, t in tiers.items() if "values" in t]
+            for key, grid in grids:
                 if not env.family.specs:
                     check.fail(f"envs[{i}]", f"{env_id} has no perturbable parameters to evaluate on")
                 if env.family.spec(param) is None:
@@ -392,18 +409,29 @@ def load_experiment(path: str | Path, quick: bool = False) -> Experiment:
                     check.fail(f"algos[{j}]", f"gives cell {cell.cell_id} a second time (also from algos[{seen[cell.cell_id]}]); "
                                "give one of the two entries a distinct label:")
                 seen[cell.cell_id] = j
-    if quick:
-        algos = [_quick_entry(a, q_seeds, q_steps, q_alpha, q_penalize) for a in algos]
+    if tier is not None:
+        algos = [_tier_entry(a, reduction) for a in algos]
         algos = [a for a in algos if a is not None]
+        where = "quick" if tier == "quick" else f"tiers.{tier}"
         if not algos:
-            check.fail("quick", "leaves no cell to run (its alpha/penalize lists match no algos entry)")
+            check.fail(where, "leaves no cell to run (its alpha/penalize lists match no algos entry)")
+        if reduction.get("configs"):
+            for env_id in envs:
+                env = make_env(env_id)
+                try:
+                    for spec in algos:
+                        _check_agent(check, spec, f"{where}.configs ({spec.algo})", env_id, env)
+                finally:
+                    env.close()
         values = q_values or values
-        episodes = q_episodes or episodes
+        episodes = reduction.get("episodes") or episodes
     evaluation = EvaluationSpec(param, values, episodes, eval_seed)
-    experiment = Experiment(name, description, tuple(envs), tuple(algos), evaluation, source, quick)
+    experiment = Experiment(name, description, tuple(envs), tuple(algos), evaluation, source, tier == "quick",
+                            tier, reduction.get("description", ""))
     ids = [c.cell_id for c in experiment.cells()]
     if len(set(ids)) != len(ids):
-        check.fail("quick", "makes two algos entries give the same cells; give them distinct labels")
+        check.fail("quick" if tier == "quick" else f"tiers.{tier}",
+                   "makes two algos entries give the same cells; give them distinct labels")
 
     return experiment
 
@@ -484,14 +512,66 @@ def _check_agent(check: _Checker, spec: AlgoSpec, key: str, env_id: str, env: An
             check.fail(key, f"{spec.algo} on {env_id} with penalize={penalize}: {exc}")
 
 
-def _quick_entry(spec: AlgoSpec, seeds, steps, alphas, penalize) -> AlgoSpec | None:
+def _read_tiers(check: _Checker, top: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Every reduction of the file, validated: ``quick:`` as the tier ``quick``, then ``tiers:``."""
+    sections: dict[str, tuple[str, Any]] = {}
+    if "quick" in top:
+        sections["quick"] = ("quick", check.mapping(top["quick"], "quick", QUICK_KEYS))
+    if "tiers" in top:
+        named = top["tiers"]
+        if not isinstance(named, dict) or not named:
+            check.fail("tiers", f"must be a non-empty mapping of tier names to sections; got {_kind(named)}")
+        for name, section in named.items():
+            if not isinstance(name, str) or not _TIER_NAME.match(name) or name == "quick":
+                check.fail(f"tiers.{name}", "tier names are lower-case letters, digits and '-', and not 'quick' "
+                           "(the quick: section is that tier)")
+            sections[name] = (f"tiers.{name}", check.mapping(section, f"tiers.{name}", TIER_KEYS))
+    tiers: dict[str, dict[str, Any]] = {}
+    for name, (key, section) in sections.items():
+        tier: dict[str, Any] = {}
+        if "seeds" in section:
+            tier["seeds"] = check.seeds(section["seeds"], f"{key}.seeds")
+        if "steps" in section:
+            tier["steps"] = check.integer(section["steps"], f"{key}.steps", 1)
+        if "alpha" in section:
+            tier["alpha"] = check.alphas(section["alpha"], f"{key}.alpha")
+        if "penalize" in section:
+            tier["penalize"] = check.penalize(section["penalize"], f"{key}.penalize")
+        if "values" in section:
+            tier["values"] = check.values(section["values"], f"{key}.values")
+        if "episodes" in section:
+            tier["episodes"] = check.integer(section["episodes"], f"{key}.episodes", 1)
+        if "description" in section:
+            tier["description"] = " ".join(check.string(section["description"], f"{key}.description").split())
+        if "configs" in section:
+            tier["configs"] = _tier_configs(check, section["configs"], f"{key}.configs")
+        tiers[name] = tier
+    return tiers
+
+
+def _tier_configs(check: _Checker, value: Any, key: str) -> dict[str, str]:
+    from robustdrl.agents import ALGOS
+
+    configs = check.mapping(value, key, tuple(sorted(ALGOS)))
+    for algo, config in configs.items():
+        check.string(config, f"{key}.{algo}")
+        if config not in ALGOS[algo].named_configs:
+            check.fail(f"{key}.{algo}", f"unknown config {config!r} for {algo}; "
+                       f"allowed: {', '.join(sorted(ALGOS[algo].named_configs))}")
+    return dict(configs)
+
+
+def _tier_entry(spec: AlgoSpec, tier: dict[str, Any]) -> AlgoSpec | None:
+    """One algos entry reduced by a tier: α and penalize kept only where the tier lists them, seeds,
+    steps and config replaced where it gives them."""
+    alphas, penalize = tier.get("alpha"), tier.get("penalize")
     keep_alphas = spec.alphas if (alphas is None or not spec.uses_risk) else tuple(a for a in spec.alphas if a in alphas)
     keep_modes = spec.penalize if (penalize is None or not spec.uses_risk) else tuple(p for p in spec.penalize if p in penalize)
     if not keep_alphas or not keep_modes:
         return None
     return dataclasses.replace(spec, alphas=keep_alphas, penalize=keep_modes,
-                               seeds=seeds if seeds is not None else spec.seeds,
-                               steps=steps if steps is not None else spec.steps)
+                               seeds=tier.get("seeds", spec.seeds), steps=tier.get("steps", spec.steps),
+                               config=tier.get("configs", {}).get(spec.algo, spec.config))
 
 
 __all__ = ["AlgoSpec", "Cell", "EvaluationSpec", "Experiment", "find_experiment", "load_experiment", "shipped_experiments"]

@@ -295,6 +295,7 @@ def run_sweep(
     workers: int | None = None,
     address: str | None = None,
     quick: bool = False,
+    tier: str | None = None,
     progress: bool = True,
     on_unit: Callable[[list[dict[str, Any]]], None] | None = None,
 ) -> SweepSummary:
@@ -307,6 +308,7 @@ def run_sweep(
       workers: processes (local) or CPUs of a local Ray instance; default min(2, cpu count).
       address: a Ray cluster address (``ray`` backend only).
       quick: with a path, load the file's ``quick:`` version.
+      tier: with a path, load the file's named tier (``tiers:``).
       progress: show a progress bar on stderr.
       on_unit: called with the statuses of each finished unit (for callers that report progress).
 
@@ -329,7 +331,7 @@ def run_sweep(
         except ImportError:
             raise InvalidInputError("--backend ray needs Ray: pip install 'robustdrl[ray]'") from None
     if not isinstance(experiment, Experiment):
-        experiment = load_experiment(experiment, quick=quick)
+        experiment = load_experiment(experiment, quick=quick, tier=tier)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InvalidInputError(f"--out {out} exists and is not a folder")
@@ -347,6 +349,10 @@ def run_sweep(
         cells = experiment.cells()
         finished = {c.cell_id for c in cells if is_complete(cells_dir / c.cell_id)}
         units = [u for u in build_units(cells) if any(c["cell_id"] not in finished for c in u["cells"])]
+        # Seed-major order (stable): a sweep stopped part-way has whole seeds of every variant
+        # rather than every seed of the first variants. Units are independent, so the order
+        # changes no cell's numbers.
+        units.sort(key=lambda u: min(c["seed"] for c in u["cells"]))
         todo = sum(1 for u in units for c in u["cells"] if c["cell_id"] not in finished)
         summary = SweepSummary(out, len(cells), len(finished), 0)
 

@@ -24,3 +24,16 @@ quick:
   alpha: [0, 2]
   values: [0.5, 1.0, 1.5, 2.0]
   episodes: 3
+tiers:
+  # What a 2-core CPU finishes: the paper's critics (five of 512:512:512) at 1M steps run at about
+  # 7 train steps/s here, some 40 hours per cell. This tier keeps the protocol (the same masses,
+  # episodes and evaluation) and the paper's penalties, on sb3-contrib's default sizes.
+  cpu:
+    description: >-
+      tqc-default critics (sb3-contrib's TQC defaults: 2 critics of 256:256, 25 atoms, lr 3e-4)
+      instead of the paper's five 512:512:512 critics, SAC on sb3's defaults (sac-default), and
+      150k steps instead of 1M, so that a cell takes under an hour on one CPU core; TQC at
+      alpha in [0, 2, 5] only.
+    steps: 150000
+    alpha: [0, 2, 5]
+    configs: {tqc: tqc-default, sac: sac-default}

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -17,6 +18,7 @@ import jax
 import numpy as np
 
 from robustdrl import runs
+from robustdrl.checkpoint import CHECKPOINT_FILE, CheckpointError
 from robustdrl.configs import (
     check_alpha,
     check_penalize,
@@ -28,6 +30,48 @@ from robustdrl.errors import InvalidInputError, RunFolderError
 from robustdrl.replay import ReplayBuffer, replay_add, replay_init, transitions_from_numpy
 
 METRIC_FIELDS = ["step", "episode", "episode_return", "episode_length", "loss", "exploration", "time"]
+
+
+def check_checkpoint_every(checkpoint_every: Any) -> None:
+    if checkpoint_every is not None and (not isinstance(checkpoint_every, int | np.integer)
+                                         or isinstance(checkpoint_every, bool) or checkpoint_every <= 0):
+        raise InvalidInputError(f"checkpoint_every must be an integer > 0 or None, got {checkpoint_every!r}")
+
+
+class CheckpointSchedule:
+    """When a learn call that started at ``start`` writes its checkpoints: every ``every`` steps
+    after ``start``, the first one after ``now`` (a resumed call goes on with the same schedule)."""
+
+    def __init__(self, start: int, every: int | None, now: int) -> None:
+        self.every = every
+        self.next = None if not every else start + every * ((now - start) // every + 1)
+
+    def due(self, step: int) -> bool:
+        if self.next is None or step < self.next:
+            return False
+        while self.next <= step:
+            self.next += self.every
+        return True
+
+
+@dataclass
+class OffPolicyLoop:
+    """The host loop's state between env steps, beyond the agent state and the replay buffer:
+    what a checkpoint must hold for a resumed learn call to go on exactly."""
+
+    start_step: int  # num_timesteps when the learn call began (schedules run from there)
+    total_timesteps: int
+    rng: np.random.Generator  # random actions, ε-greedy draws and reset seeds
+    obs: np.ndarray  # the current observation
+    episode_return: float = 0.0
+    episode_length: int = 0
+    last_metrics: dict[str, float] = field(default_factory=dict)
+    phase_start: int = 0  # env step at which the current training phase's steps began
+    elapsed: float = 0.0  # seconds of training before this process (for the metrics' time column)
+
+    @property
+    def end(self) -> int:
+        return self.start_step + self.total_timesteps
 
 
 # ----------------------------------------------------------------------------------------------
@@ -231,6 +275,7 @@ class Agent:
             config=config,
             observation_space=space_from_json(info["observation_space"]),
             action_space=space_from_json(info["action_space"]),
+            env_params=dict(info.get("env_params") or {}),  # an env built from its id gets the run's physics
         )
         if env is None:
             agent.env_id = info.get("env_id")
@@ -238,6 +283,55 @@ class Agent:
         agent.config_name = info.get("config_name", "custom")
         agent.num_timesteps = int(info.get("num_timesteps", 0))
         return agent
+
+    # -- checkpoints -------------------------------------------------------------------------------
+
+    def save_checkpoint(self, path: str | Path, loop: Any) -> None:
+        """Write a checkpoint of this agent in the middle of a learn call (``loop``: that call's
+        state) to ``path`` atomically; :meth:`from_checkpoint` resumes it."""
+        from robustdrl.checkpoint import prefixed, pytree_arrays, write_checkpoint
+
+        arrays, meta = self._loop_checkpoint(loop)
+        write_checkpoint(path, {**prefixed(pytree_arrays(self.state), "agent"), **arrays},
+                         {"run": self.describe(), "metrics": self.metrics, **meta})
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, env: str | gym.Env | None = None) -> Agent:
+        """The agent of a checkpoint, in the middle of its learn call: ``agent.learn(total)`` with
+        that call's ``total`` finishes it exactly as the uninterrupted call would have.
+
+        ``env`` defaults to a fresh env of the run's id and physics, put into the checkpointed
+        state. Raises :class:`~robustdrl.checkpoint.CheckpointError` for a missing, truncated or
+        corrupted file, or one that belongs to another kind of agent.
+        """
+        from robustdrl.checkpoint import read_checkpoint, restore_pytree, subtree
+
+        arrays, meta = read_checkpoint(path)
+        try:
+            info = meta["run"]
+            agent = cls.from_description(info, env=env if env is not None else info["env_id"], source=str(path))
+            agent.state = restore_pytree(subtree(arrays, "agent"), agent.state, "agent state")
+            agent.metrics = [dict(row) for row in meta["metrics"]]
+            agent._resumed_loop = agent._restore_loop(arrays, meta)
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise CheckpointError(f"checkpoint {path} lacks {exc} or holds it malformed; delete it to train from step 0") from None
+        return agent
+
+    def _take_resumed_loop(self, total_timesteps: int) -> Any:
+        loop = getattr(self, "_resumed_loop", None)
+        if loop is None:
+            return None
+        if loop.total_timesteps != total_timesteps:
+            raise InvalidInputError(f"this agent resumes a learn({loop.total_timesteps}) call from its checkpoint; "
+                                    f"got learn({total_timesteps})")
+        self._resumed_loop = None
+        return loop
+
+    def _loop_checkpoint(self, loop: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        raise NotImplementedError
+
+    def _restore_loop(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Any:
+        raise NotImplementedError
 
     def policy_state(self) -> dict[str, Any]:
         """The part of the state the evaluation policy reads (``policy_fields``): what a shipped
@@ -324,10 +418,12 @@ class OffPolicyAgent(Agent):
         """Train for ``total_timesteps`` env steps on the agent's env.
 
         Args:
-          total_timesteps: env steps to collect (> 0).
+          total_timesteps: env steps to collect (> 0). An agent made by :meth:`from_checkpoint`
+            finishes the checkpointed call instead and needs that call's ``total_timesteps``.
           progress_bar: show a progress bar (tqdm).
-          log_dir: if given, write TensorBoard events to ``log_dir/tb`` and save a checkpoint of the
-            run folder there every ``checkpoint_every`` steps.
+          log_dir: if given, write TensorBoard events to ``log_dir/tb``; with ``checkpoint_every``,
+            save the run folder and a resumable checkpoint (:mod:`robustdrl.checkpoint`) there
+            every ``checkpoint_every`` steps.
           callback: called as ``callback(agent)`` every ``callback_every`` env steps (after that
             step's training phase), e.g. to evaluate a learning curve inside one ``learn`` call, so
             that schedules and the replay buffer are those of one uninterrupted run.
@@ -336,102 +432,154 @@ class OffPolicyAgent(Agent):
             raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
         if callback is not None and (not isinstance(callback_every, int) or callback_every <= 0):
             raise InvalidInputError(f"callback_every must be an integer > 0 when a callback is given, got {callback_every!r}")
+        check_checkpoint_every(checkpoint_every)
         if self.env is None:
             raise InvalidInputError("this agent has no env (loaded without one); pass env= to load() to train")
-        config = self.config
-        env = self.env
-        writer, bar = self._open_logging(total_timesteps, progress_bar, log_dir)
+        loop = self._take_resumed_loop(int(total_timesteps)) or self._start_loop(int(total_timesteps))
+        writer, bar = self._open_logging(loop.total_timesteps, progress_bar, log_dir)
+        if bar is not None:
+            bar.update(self.num_timesteps - loop.start_step)
+        act_key = jax.random.fold_in(jax.random.PRNGKey(self.seed), loop.start_step + 1)
+        self._learn_span = (loop.start_step, loop.total_timesteps)  # for learning-rate schedules
+        pending: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated", "truncated")}
+        checkpoints = CheckpointSchedule(loop.start_step, checkpoint_every if log_dir is not None else None,
+                                         self.num_timesteps)
+        started = time.perf_counter() - loop.elapsed
+        try:
+            while self.num_timesteps < loop.end:
+                self._collect_step(loop, act_key, pending, writer, started)
+                if (self.num_timesteps - loop.start_step) % self.config.train_freq == 0 or self.num_timesteps == loop.end:
+                    self._store_and_train(loop, pending, writer)
+                    if bar is not None:
+                        bar.update(self.num_timesteps - bar.n)
+                        if self.metrics:
+                            bar.set_postfix(ret=f"{self.metrics[-1]['episode_return']:.1f}", refresh=False)
+                if callback is not None and (self.num_timesteps - loop.start_step) % callback_every == 0:
+                    callback(self)
+                if not any(pending.values()) and checkpoints.due(self.num_timesteps):
+                    loop.elapsed = time.perf_counter() - started
+                    self.save(log_dir)
+                    self.save_checkpoint(Path(log_dir) / CHECKPOINT_FILE, loop)
+        finally:
+            if bar is not None:
+                bar.close()
+            if writer is not None:
+                writer.close()
+        jax.block_until_ready(self.state)
+        return self
 
+    # -- the steps of the host loop ------------------------------------------------------------
+
+    def _start_loop(self, total_timesteps: int) -> OffPolicyLoop:
+        """A fresh learn call: a buffer large enough, the loop's random stream, the first reset."""
         action_shape, action_dtype = self._action_spec()
         # The buffer holds min(buffer_size, all steps this agent will have seen); a later learn()
         # call that needs more room grows it, keeping the transitions already stored.
-        needed = min(config.buffer_size, max(total_timesteps + self.num_timesteps, 1))
+        needed = min(self.config.buffer_size, max(total_timesteps + self.num_timesteps, 1))
         if not hasattr(self, "_buffer") or self._buffer.capacity < needed:
             grown = replay_init(needed, self.obs_shape, action_shape, action_dtype)
             if hasattr(self, "_buffer"):
                 # A buffer smaller than buffer_size has never wrapped: its first `size` rows are in order.
                 size = int(self._buffer.size)
                 grown = replay_add(grown, jax.tree.map(lambda x: x[:size], self._buffer.data))
-            self._buffer = grown
-            self._add = jax.jit(replay_add, donate_argnums=0)
+            self._set_buffer(grown)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.num_timesteps]))
-        act_key = jax.random.fold_in(jax.random.PRNGKey(self.seed), self.num_timesteps + 1)
+        obs, _ = self.env.reset(seed=self.seed if self.num_timesteps == 0 else int(rng.integers(2**31)))
+        return OffPolicyLoop(self.num_timesteps, total_timesteps, rng, obs, phase_start=self.num_timesteps)
 
-        obs, _ = env.reset(seed=self.seed if self.num_timesteps == 0 else int(rng.integers(2**31)))
-        episode_return, episode_length, episode = 0.0, 0, len(self.metrics)
-        pending: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated", "truncated")}
-        last_metrics: dict[str, float] = {}
-        start_step = self.num_timesteps
-        end = self.num_timesteps + total_timesteps
-        self._learn_span = (start_step, total_timesteps)  # for learning-rate schedules
-        phase_start = self.num_timesteps
-        next_checkpoint = start_step + checkpoint_every if checkpoint_every else None
-        started = time.perf_counter()
-        while self.num_timesteps < end:
-            step = self.num_timesteps
-            if step < config.learning_starts:
-                action = self._random_action(rng, 1)[0]
-            elif self._uses_epsilon_greedy():
-                # ε-greedy decided on the host: a random action costs no network call.
-                if rng.random() < self._exploration(step - start_step, total_timesteps):
-                    action = self._random_action(rng, 1)[0]
-                else:
-                    action = self._greedy_behaviour_action(obs[None])[0]
+    def _set_buffer(self, buffer: ReplayBuffer) -> None:
+        self._buffer = buffer
+        self._add = jax.jit(replay_add, donate_argnums=0)
+
+    def _collect_step(self, loop: OffPolicyLoop, act_key: jax.Array, pending: dict[str, list], writer: Any,
+                      started: float) -> None:
+        """One env step with the behaviour policy; an ended episode is logged and the env reset."""
+        step = self.num_timesteps
+        if step < self.config.learning_starts:
+            action = self._random_action(loop.rng, 1)[0]
+        elif self._uses_epsilon_greedy():
+            # ε-greedy decided on the host: a random action costs no network call.
+            if loop.rng.random() < self._exploration(step - loop.start_step, loop.total_timesteps):
+                action = self._random_action(loop.rng, 1)[0]
             else:
-                # The agent derives the step's key from (act_key, step) inside its jitted policy call.
-                action = self._behaviour_action(obs[None], act_key, step, total_timesteps)[0]
-            next_obs, reward, terminated, truncated, _ = env.step(self._env_action(action))
-            pending["obs"].append(obs)
-            pending["action"].append(action)
-            pending["reward"].append(reward)
-            pending["next_obs"].append(next_obs)
-            pending["terminated"].append(terminated)
-            pending["truncated"].append(truncated)
-            episode_return += float(reward)
-            episode_length += 1
-            self.num_timesteps += 1
-            if terminated or truncated:
-                episode += 1
-                row = {
-                    "step": self.num_timesteps, "episode": episode, "episode_return": episode_return,
-                    "episode_length": episode_length, "loss": last_metrics.get("loss", float("nan")),
-                    "exploration": self._exploration(step - start_step, total_timesteps),
-                    "time": round(time.perf_counter() - started, 3),
-                }
-                self.metrics.append(row)
-                if writer is not None:
-                    writer.add_scalar("rollout/episode_return", episode_return, self.num_timesteps)
-                    writer.add_scalar("rollout/episode_length", episode_length, self.num_timesteps)
-                obs, _ = env.reset()
-                episode_return, episode_length = 0.0, 0
-            else:
-                obs = next_obs
-            if (self.num_timesteps - start_step) % config.train_freq == 0 or self.num_timesteps == end:
-                self._buffer = self._add(self._buffer, transitions_from_numpy(**pending))
-                for v in pending.values():
-                    v.clear()
-                if self.num_timesteps > config.learning_starts and (self.num_timesteps - start_step) % config.train_freq == 0:
-                    metrics = self._run_train_phase(self._buffer, phase_start, self.num_timesteps)
-                    last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
-                    if writer is not None:
-                        for k, v in last_metrics.items():
-                            writer.add_scalar(f"train/{k}", v, self.num_timesteps)
-                    phase_start = self.num_timesteps
-                if bar is not None:
-                    bar.update(self.num_timesteps - bar.n)
-                    if self.metrics:
-                        bar.set_postfix(ret=f"{self.metrics[-1]['episode_return']:.1f}", refresh=False)
-                if log_dir is not None and next_checkpoint is not None and self.num_timesteps >= next_checkpoint:
-                    self.save(log_dir)
-                    next_checkpoint += checkpoint_every
-            if callback is not None and (self.num_timesteps - start_step) % callback_every == 0:
-                callback(self)
-        if bar is not None:
-            bar.close()
-        if writer is not None:
-            writer.close()
-        jax.block_until_ready(self.state)
-        return self
+                action = self._greedy_behaviour_action(loop.obs[None])[0]
+        else:
+            # The agent derives the step's key from (act_key, step) inside its jitted policy call.
+            action = self._behaviour_action(loop.obs[None], act_key, step, loop.total_timesteps)[0]
+        next_obs, reward, terminated, truncated, _ = self.env.step(self._env_action(action))
+        for name, value in (("obs", loop.obs), ("action", action), ("reward", reward), ("next_obs", next_obs),
+                            ("terminated", terminated), ("truncated", truncated)):
+            pending[name].append(value)
+        loop.episode_return += float(reward)
+        loop.episode_length += 1
+        self.num_timesteps += 1
+        if terminated or truncated:
+            row = {
+                "step": self.num_timesteps, "episode": len(self.metrics) + 1, "episode_return": loop.episode_return,
+                "episode_length": loop.episode_length, "loss": loop.last_metrics.get("loss", float("nan")),
+                "exploration": self._exploration(step - loop.start_step, loop.total_timesteps),
+                "time": round(time.perf_counter() - started, 3),
+            }
+            self.metrics.append(row)
+            if writer is not None:
+                writer.add_scalar("rollout/episode_return", loop.episode_return, self.num_timesteps)
+                writer.add_scalar("rollout/episode_length", loop.episode_length, self.num_timesteps)
+            loop.obs, _ = self.env.reset()
+            loop.episode_return, loop.episode_length = 0.0, 0
+        else:
+            loop.obs = next_obs
+
+    def _store_and_train(self, loop: OffPolicyLoop, pending: dict[str, list], writer: Any) -> None:
+        """Push the pending steps to the buffer in one call; past learning_starts, one training phase."""
+        self._buffer = self._add(self._buffer, transitions_from_numpy(**pending))
+        for values in pending.values():
+            values.clear()
+        if self.num_timesteps > self.config.learning_starts and (self.num_timesteps - loop.start_step) % self.config.train_freq == 0:
+            metrics = self._run_train_phase(self._buffer, loop.phase_start, self.num_timesteps)
+            loop.last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            if writer is not None:
+                for k, v in loop.last_metrics.items():
+                    writer.add_scalar(f"train/{k}", v, self.num_timesteps)
+            loop.phase_start = self.num_timesteps
+
+    # -- checkpoints ---------------------------------------------------------------------------
+
+    def _loop_checkpoint(self, loop: OffPolicyLoop) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        from robustdrl.checkpoint import env_snapshot, generator_state, prefixed, pytree_arrays
+
+        size = int(self._buffer.size)
+        # An unwrapped buffer's rows past `size` are still zeros: store only the filled ones.
+        wrapped = size == self._buffer.capacity
+        data = self._buffer.data if wrapped else jax.tree.map(lambda x: x[:size], self._buffer.data)
+        env_arrays, env_meta = env_snapshot(self.env)
+        arrays = {**prefixed(pytree_arrays(data), "replay"), **prefixed(env_arrays, "env"),
+                  "loop/obs": np.asarray(loop.obs)}
+        meta = {
+            "loop": {"start_step": loop.start_step, "total_timesteps": loop.total_timesteps,
+                     "rng": generator_state(loop.rng), "episode_return": loop.episode_return,
+                     "episode_length": loop.episode_length, "last_metrics": loop.last_metrics,
+                     "phase_start": loop.phase_start, "elapsed": loop.elapsed},
+            "replay": {"capacity": self._buffer.capacity, "position": int(self._buffer.position), "size": size},
+            "env": env_meta,
+        }
+        return arrays, meta
+
+    def _restore_loop(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> OffPolicyLoop:
+        from robustdrl.checkpoint import generator_from_state, restore_env, restore_pytree, subtree
+
+        replay = meta["replay"]
+        action_shape, action_dtype = self._action_spec()
+        buffer = replay_init(int(replay["capacity"]), self.obs_shape, action_shape, action_dtype)
+        size = int(replay["size"])
+        stored = restore_pytree(subtree(arrays, "replay"), jax.tree.map(lambda x: x[:size], buffer.data), "replay buffer")
+        data = jax.tree.map(lambda full, part: full.at[:size].set(part), buffer.data, stored)
+        self._set_buffer(buffer.replace(data=data, position=jax.numpy.int32(replay["position"]),
+                                        size=jax.numpy.int32(size)))
+        restore_env(self.env, subtree(arrays, "env"), meta["env"])
+        loop = meta["loop"]
+        return OffPolicyLoop(int(loop["start_step"]), int(loop["total_timesteps"]), generator_from_state(loop["rng"]),
+                             np.array(arrays["loop/obs"]), float(loop["episode_return"]), int(loop["episode_length"]),
+                             dict(loop["last_metrics"]), int(loop["phase_start"]), float(loop["elapsed"]))
 
     def _env_action(self, action: np.ndarray) -> Any:
         return action

@@ -355,8 +355,9 @@ def train_many(
       env_id: a JAX-native env (``CartPole-v1``, ``Acrobot-v1``, ``Pendulum-v1``; see
         :mod:`robustdrl.envs.native`): discrete for QR-DQN, continuous for TQC/SAC, either for PPO.
       config: a named config or config instance, as for the agent classes.
-      seeds, alphas, penalize: the grid; agents are ordered penalize-major, then α, then seed. SAC
-        and PPO have no return distribution: α must be 0 (penalize is recorded, not used).
+      seeds: the grid's seeds; agents are ordered penalize-major, then α, then seed.
+      alphas: the grid's α values. SAC and PPO have no return distribution: α must be 0.
+      penalize: the grid's penalize modes (recorded, not used, for SAC and PPO).
       agents: an explicit list of {"seed", "alpha", "penalize"} instead of the grid.
       total_timesteps: env steps per agent.
       env_params: training physics (nominal by default).

@@ -523,7 +523,8 @@ class PPO(Agent):
       env: a Gymnasium env id (the training envs are built from it with
         :func:`robustdrl.envs.make_env` and ``env_params``) with a ``Discrete`` or ``Box`` action
         space. An env instance is accepted for prediction; training needs its registered id.
-      alpha, penalize: accepted for a uniform interface, ignored (PPO has no return distribution).
+      alpha: accepted for a uniform interface, ignored (PPO has no return distribution).
+      penalize: accepted for a uniform interface, ignored.
       seed: seeds the initialisation, action sampling, minibatch order and env resets
         (env i of the vector env is reset with ``seed + i``).
       config: a name in :data:`CONFIGS`, a :class:`PPOConfig`, or None for the config named after the

@@ -579,7 +579,7 @@ class TQC(SoftActorCriticAgent):
       seed: seeds the network initialisation, the actor's sampling, replay sampling and env resets.
       config: a name in :data:`CONFIGS`, a :class:`TQCConfig`, or None (``continuous-paper`` for the
         paper's Hopper, Walker2d and HalfCheetah, otherwise ``tqc-default``).
-      **overrides: any :class:`TQCConfig` field, e.g. ``n_critics=5``.
+      **kwargs: overrides of any :class:`TQCConfig` field, e.g. ``n_critics=5``.
     """
 
     algo = "tqc"

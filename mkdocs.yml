@@ -1,0 +1,60 @@
+site_name: robustdrl
+site_description: Robust reinforcement learning through a distributional risk-averse objective (mean − α·std of learned return quantiles)
+docs_dir: docs
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+  palette:
+    scheme: default
+
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            filters: ["!^_"]
+            show_if_no_docstring: false
+            heading_level: 2
+
+nav:
+  - Home: index.md
+  - User guide: usage.md
+  - Design: design.md
+  - Theory (the χ² bound): theory.md
+  - Hyperparameters: hyperparameters.md
+  - Results:
+      - CartPole: results/cartpole.md
+      - Acrobot: results/acrobot.md
+      - CartPole report: results/cartpole_report.md
+      - Acrobot report: results/acrobot_report.md
+  - Pretrained models: pretrained.md
+  - Benchmarks: benchmarks.md
+  - API reference:
+      - robustdrl: api/robustdrl.md
+      - agents: api/agents.md
+      - evaluation: api/evaluation.md
+      - envs: api/envs.md
+      - experiments: api/experiments.md
+      - fastpath: api/fastpath.md
+      - risk: api/risk.md
+      - report: api/report.md

@@ -9,7 +9,7 @@ CartPole is chaotic in them: one seed's final 20-episode return is close to a co
 seeds on each path, side by side (the fast path in one process pinned to core 0 with
 single-threaded XLA, the host loop in another pinned to core 1), and prints per seed:
 
-- the final 20-episode evaluation return (the foundation's metric, threshold 475), and
+- the final 20-episode evaluation return (threshold 475, Gymnasium's reward threshold for CartPole-v1), and
 - the mean training-episode return over the last 10k env steps (less noisy than one snapshot),
 
 then, per path, how many seeds reach 475, with Fisher's exact test of the two proportions and a

@@ -1,4 +1,4 @@
-"""Benchmark: the PPO baseline on CartPole-v1 and Acrobot-v1 (issue 5's figures).
+"""Benchmark: the PPO baseline on CartPole-v1 and Acrobot-v1 (the figures in docs/benchmarks.md).
 
     python bench/ppo_classic.py                                  # both envs, default seeds and steps
     python bench/ppo_classic.py --envs cartpole --seeds 0 1      # a piece of it
@@ -16,7 +16,7 @@ with ``--torch-threads`` intra-op threads, 1 by default; JAX uses its defaults).
 needs the optional extra: ``pip install torch==2.13.0`` (CPU wheel) and then ``stable-baselines3``.
 
 This is a benchmark, not a test: wall times depend on the machine and its load. Compare ratios of
-runs measured one after the other in the same session, not absolute times across sessions.
+runs measured one after the other in the same process, not absolute times across machines or days.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Benchmark: QR-DQN with the std penalty on CartPole-v1 (the foundation issue's figures).
+"""Benchmark: QR-DQN with the std penalty on CartPole-v1 (the figures in docs/benchmarks.md).
 
     python bench/qrdqn_cartpole.py                      # seeds 0-4, alpha in {0, 1}, 50k steps
     python bench/qrdqn_cartpole.py --peer --seeds 0     # + sb3-contrib's QRDQN, side by side

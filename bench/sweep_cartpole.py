@@ -5,7 +5,7 @@
 
 The agents are split over ``--workers`` processes (default 2, one per core, each pinned to its
 core with single-threaded XLA: on a 2-core CPU that is about twice the throughput of one process
-using both cores, see DESIGN.md §6). Each process trains its share with one vmapped
+using both cores, see docs/design.md §5). Each process trains its share with one vmapped
 ``train_many`` program and evaluates it with one ``evaluate_many`` program; tables come back as
 CSV files. Printed: wall time, peak RSS, and every agent's nominal return (pole_length 1.0 is on
 the grid). ``--gym-runs N`` times N of the same runs on the Gymnasium host loop, one after another,

@@ -9,7 +9,7 @@ reload it exactly as users will (checksum included), and measure its nominal ret
 percentile-bootstrap CI, beside the sweep's own nominal figure (JAX-native env, other initial
 states). The sweep's robustness rows of every model
 go to ``EXPERIMENT/robustness.csv.gz`` (for ``robustdrl plot pretrained:NAME``). Finally prints the
-README's table of nominal returns.
+table of nominal returns in docs/pretrained.md.
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             rows = pd.concat(robustness, ignore_index=True)
             runs.atomic_write_bytes(folder / ROBUSTNESS_FILE, gzip.compress(rows.to_csv(index=False).encode(), mtime=0))
 
-    # README table: one row per (experiment, algo, α, penalize), the seeds' nominal returns in order.
+    # docs/pretrained.md's table: one row per (experiment, algo, α, penalize), the seeds' nominal returns in order.
     groups: dict[tuple, list[str]] = {}
     for key, entry in sorted(index["models"].items(), key=lambda kv: (kv[0].split("/")[0], kv[1]["run"]["algo"],
                                                                       kv[1]["run"]["penalize"], kv[1]["run"]["alpha"],

@@ -1,4 +1,4 @@
-"""TQC with the std-penalised actor: the mathematics of DESIGN.md §1 on constructed cases."""
+"""TQC with the std-penalised actor: the mathematics of docs/design.md §1 on constructed cases."""
 
 import subprocess
 import sys

@@ -40,7 +40,7 @@ from robustdrl.replay import Transition, replay_add, replay_init
 FAST_ALGOS = ("qrdqn", "tqc", "sac", "ppo")
 # Where ``--backend auto`` and sweeps take the fast path. TQC, SAC and PPO run on it through
 # ``train_many`` and ``train --backend jax``; auto keeps their host loops so that the shipped
-# experiments' PPO cells (README results, pretrained models) are what ``reproduce`` recomputes.
+# experiments' PPO cells (docs/results, pretrained models) are what ``reproduce`` recomputes.
 AUTO_FAST_ALGOS = ("qrdqn",)
 
 

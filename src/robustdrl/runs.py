@@ -1,4 +1,4 @@
-"""Run folders: the files a user keeps (DESIGN.md §4).
+"""Run folders: the files a user keeps (docs/design.md §4).
 
     config.json         everything needed to rebuild the agent, plus library versions
     model.safetensors   the agent state pytree, flattened by path (never pickle)

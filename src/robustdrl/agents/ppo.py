@@ -1,7 +1,7 @@
 """PPO, the paper's baseline for the discrete comparisons (CartPole-v1, Acrobot-v1).
 
 Proximal Policy Optimization (Schulman et al. 2017, arXiv:1707.06347), in the form of
-Stable-Baselines3's implementation, which the paper's baselines used (seed §5, appendix D).
+Stable-Baselines3's implementation, which the paper's baselines used (paper §5, appendix D).
 Equation numbers below are the PPO paper's.
 
 - Probability ratio r_t(θ) = π_θ(a_t|s_t) / π_θold(a_t|s_t), computed as exp(log π_θ − log π_θold).
@@ -64,7 +64,7 @@ SCHEDULES = ("constant", "linear")
 class PPOConfig:
     """Hyperparameters of PPO.
 
-    The named configs take every value the seed's tables give (appendix D, PPO columns) and complete
+    The named configs take every value the paper's tables give (appendix D, PPO columns) and complete
     them with RL Zoo's tuned PPO settings (``hyperparams/ppo.yml``) where the tables are silent.
 
     ``ppo-cartpole`` — from the paper: learning rate 3e-4, γ = 0.99, minibatch 256, GAE λ = 0.8,
@@ -154,9 +154,9 @@ class PPOConfig:
 
 
 CONFIGS: dict[str, PPOConfig] = {
-    # Seed appendix D, PPO column of "best hyperparameters for CartPole-v1" + RL Zoo (see docstring).
+    # Paper appendix D, PPO column of "best hyperparameters for CartPole-v1" + RL Zoo (see docstring).
     "ppo-cartpole": PPOConfig(),
-    # Seed appendix D, PPO column of "best hyperparameters for Acrobot-v1" + RL Zoo (see docstring).
+    # Paper appendix D, PPO column of "best hyperparameters for Acrobot-v1" + RL Zoo (see docstring).
     "ppo-acrobot": PPOConfig(
         lr_schedule="constant",
         n_envs=16,

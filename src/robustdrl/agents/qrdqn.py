@@ -1,6 +1,6 @@
 """QR-DQN with the standard-deviation penalty (discrete actions).
 
-The paper's discrete algorithm (appendix B.2 and C of the seed): a quantile-regression DQN
+The paper's discrete algorithm (appendix B.2 and C of the paper): a quantile-regression DQN
 (Dabney et al. 2018) whose greedy steps rank actions by the risk-adjusted value
 
     ξ_α(θ(s, a)) = mean_m θ_m(s, a) − α · std_m θ_m(s, a)                       (paper §4, ξ)
@@ -50,7 +50,7 @@ from robustdrl.risk import quantile_fractions, quantile_mean, risk_adjusted_valu
 class QRDQNConfig:
     """Hyperparameters of QR-DQN with the std penalty.
 
-    The named configs ``cartpole`` and ``acrobot`` are the seed's tables (appendix D). Readings we
+    The named configs ``cartpole`` and ``acrobot`` are the paper's tables (appendix D). Readings we
     chose where the tables are ambiguous:
 
     - *Target smoothing 0.005 next to target update interval 10 (CartPole) / 250 (Acrobot).* The
@@ -115,9 +115,9 @@ class QRDQNConfig:
 
 
 CONFIGS: dict[str, QRDQNConfig] = {
-    # Seed appendix D, "best hyperparameters for CartPole-v1" (+ RL Zoo schedule, see docstring).
+    # Paper appendix D, "best hyperparameters for CartPole-v1" (+ RL Zoo schedule, see docstring).
     "cartpole": QRDQNConfig(),
-    # Seed appendix D, "best hyperparameters for Acrobot-v1".
+    # Paper appendix D, "best hyperparameters for Acrobot-v1".
     "acrobot": QRDQNConfig(
         learning_rate=6.3e-4,
         buffer_size=50_000,

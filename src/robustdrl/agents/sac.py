@@ -33,7 +33,7 @@ class SACConfig(SoftActorCriticConfig):
 
     Named configs (:data:`CONFIGS`):
 
-    - ``continuous-paper``: the seed's continuous table, SAC column (lr decaying linearly from
+    - ``continuous-paper``: the paper's continuous table, SAC column (lr decaying linearly from
       7.3e-4, buffer 1e6, batch 256, actor and critics 256:256, γ 0.99, β 0.005, 1 gradient step per
       env step, H = −dim(A)); learning starts 10 000 as for TQC (RL Zoo's MuJoCo setting).
     - ``sac-default``: Stable-Baselines3's ``SAC`` defaults (lr 3e-4, learning starts 100, twin

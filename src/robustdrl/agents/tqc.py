@@ -1,7 +1,7 @@
 """TQC with the standard-deviation penalty (continuous actions), and the soft actor-critic machinery
 it shares with the SAC baseline (:mod:`robustdrl.agents.sac`).
 
-The paper's continuous algorithm (seed §4, "TQC with Standard Deviation penalisation"): Truncated
+The paper's continuous algorithm (§4, "TQC with Standard Deviation penalisation"): Truncated
 Quantile Critics (Kuznetsov et al. 2020) whose actor maximises the critics' risk-adjusted value
 
     ξ_α(θ) = mean_m θ_m − α · std_m θ_m                                  (paper §4, ξ; 1/M std)
@@ -56,7 +56,7 @@ from robustdrl.networks import CriticEnsemble, SquashedGaussianActor, sample_squ
 from robustdrl.replay import ReplayBuffer, Transition, replay_gather, replay_sample_indices
 from robustdrl.risk import quantile_fractions, risk_adjusted_value
 
-# The paper's α grids (seed appendix B.1): "α is chosen in {0,1,...,5} for Hopper-v3 and Walker2d-v3
+# The paper's α grids (paper appendix B.1): "α is chosen in {0,1,...,5} for Hopper-v3 and Walker2d-v3
 # whereas values of α are chosen smaller in {0,0.1,0.5,1,1.5,2}" for HalfCheetah-v3.
 PAPER_ALPHAS: dict[str, tuple[float, ...]] = {
     "Hopper": (0.0, 1.0, 2.0, 3.0, 4.0, 5.0),
@@ -134,7 +134,7 @@ class TQCConfig(SoftActorCriticConfig):
 
     Named configs (:data:`CONFIGS`):
 
-    - ``continuous-paper``: the seed's continuous table (appendix D, "best hyperparameters for all
+    - ``continuous-paper``: the paper's continuous table (appendix D, "best hyperparameters for all
       continuous environments"). Readings we chose where the table is silent:
       *number of critics* 5 — the table's critic (three hidden layers of 512, 25 atoms, 2 atoms
       dropped per critic) is TQC's own MuJoCo architecture, which comes with C = 5 (Kuznetsov et al.

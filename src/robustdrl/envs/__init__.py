@@ -1,4 +1,4 @@
-"""Environments with perturbable physics (DESIGN.md §3).
+"""Environments with perturbable physics (docs/design.md §3).
 
 ``make_env(env_id, **params)`` builds any registered Gymnasium env and wraps it in
 :class:`PerturbableEnv`, which sets physics parameters where the simulator reads them:
@@ -113,7 +113,7 @@ class PerturbableEnv(gym.Wrapper):
         return list(self.family.specs)
 
     def get_params(self) -> dict[str, float]:
-        """The current value of every perturbable parameter (physical units, DESIGN.md §3)."""
+        """The current value of every perturbable parameter (physical units, docs/design.md §3)."""
         return dict(self._values)
 
     def set_params(self, **params: Any) -> dict[str, float]:
@@ -155,7 +155,7 @@ def _make_gym_env(env_id: str) -> gym.Env:
 
 
 def make_env(env_id: str, **params: Any) -> PerturbableEnv:
-    """Create a registered Gymnasium env by id, with physics parameters set (DESIGN.md §3).
+    """Create a registered Gymnasium env by id, with physics parameters set (docs/design.md §3).
 
     Any registered id works; only the perturbable families accept ``params`` (see
     :func:`param_specs`). Bad ids, names or values raise a one-line :class:`InvalidInputError`.

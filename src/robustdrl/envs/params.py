@@ -1,4 +1,4 @@
-"""Parameter spaces of the perturbable environment families (DESIGN.md §3), as pure data.
+"""Parameter spaces of the perturbable environment families (docs/design.md §3), as pure data.
 
 This module imports neither Gymnasium nor MuJoCo on purpose: the Gymnasium wrappers
 (:mod:`robustdrl.envs`) and a JAX-native version of the same environments (gymnax) must share one

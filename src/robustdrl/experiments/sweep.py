@@ -142,7 +142,7 @@ def _unit_failure(unit: dict[str, Any], cells_dir: Path, message: str) -> list[d
 
 def run_local(units: list[dict[str, Any]], cells_dir: Path, workers: int) -> Iterator[list[dict[str, Any]]]:
     """A ``spawn`` process pool of ``workers`` single-threaded XLA processes, one core each when
-    there are no more workers than cores (DESIGN.md §6)."""
+    there are no more workers than cores (docs/design.md §5)."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool

@@ -27,7 +27,7 @@ CELL_FILE = "cell.json"
 ERROR_FILE = "error.txt"
 STAGING_PREFIX = ".staging-"
 
-# DESIGN.md §6: one single-threaded XLA process per core is twice the throughput of one process
+# docs/design.md §5: one single-threaded XLA process per core is twice the throughput of one process
 # using both cores. Set in every worker (before jax creates its backend) on every backend, so that
 # every cell runs the same XLA code whatever the backend or worker count.
 WORKER_ENV = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"}

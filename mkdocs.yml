@@ -3,6 +3,12 @@ site_description: Robust reinforcement learning through a distributional risk-av
 docs_dir: docs
 strict: true
 
+# With strict: a broken link, a missing anchor or a page left out of the nav fails the build.
+validation:
+  omitted_files: warn
+  not_found: warn
+  anchors: warn
+
 theme:
   name: material
   features:
@@ -18,6 +24,9 @@ markdown_extensions:
       permalink: true
   - pymdownx.highlight
   - pymdownx.superfences
+
+hooks:
+  - scripts/mkdocs_hooks.py
 
 plugins:
   - search

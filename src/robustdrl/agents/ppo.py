@@ -6,7 +6,7 @@ Equation numbers below are the PPO paper's.
 
 - Probability ratio r_t(θ) = π_θ(a_t|s_t) / π_θold(a_t|s_t), computed as exp(log π_θ − log π_θold).
 - Clipped surrogate (eq. 7):  L^CLIP(θ) = Ê_t[ min( r_t(θ) Â_t, clip(r_t(θ), 1 − ε, 1 + ε) Â_t ) ].
-- Combined objective (eq. 9): L^{CLIP+VF+S}(θ) = Ê_t[ L^CLIP_t(θ) − c_1 L^VF_t(θ) + c_2 S[π_θ](s_t) ],
+- Combined objective (eq. 9): L^{CLIP+VF+S}(θ) = Ê_t[ L^CLIP_t(θ) − c_1 L^VF_t(θ) + c_2 S[π_θ(·|s_t)] ],
   with L^VF_t = (V_θ(s_t) − V_t^targ)² and S the policy entropy. We *minimise* its negative:
   ``loss = −L^CLIP + vf_coef · mean((V − V^targ)²) − ent_coef · mean(S)``. The actor and the critic
   are separate networks (SB3's default), but one optimiser steps both, so the loss is one sum.
@@ -399,7 +399,7 @@ def ppo_loss(params: Any, batch: Minibatch, clip_range: Array | float, *, config
              continuous: bool) -> tuple[Array, dict[str, Array]]:
     """The negated combined objective of PPO eq. 9 on one minibatch, and diagnostics.
 
-    loss = −L^CLIP + c_1 · mean((V_θ(s) − V^targ)²) − c_2 · mean(S[π_θ](s)), with the advantages
+    loss = −L^CLIP + c_1 · mean((V_θ(s) − V^targ)²) − c_2 · mean(S[π_θ(·|s)]), with the advantages
     normalised over the minibatch first when ``normalize_advantage`` (std with Bessel's correction,
     + 1e-8, as SB3 does with torch's ``std``).
     """

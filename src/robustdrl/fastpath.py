@@ -40,7 +40,7 @@ from robustdrl.replay import Transition, replay_add, replay_init
 FAST_ALGOS = ("qrdqn", "tqc", "sac", "ppo")
 # Where ``--backend auto`` and sweeps take the fast path. TQC, SAC and PPO run on it through
 # ``train_many`` and ``train --backend jax``; auto keeps their host loops so that the shipped
-# experiments' PPO cells (README results, pretrained models) are what ``reproduce`` recomputes.
+# experiments' PPO cells (docs/results, pretrained models) are what ``reproduce`` recomputes.
 AUTO_FAST_ALGOS = ("qrdqn",)
 
 
@@ -355,8 +355,9 @@ def train_many(
       env_id: a JAX-native env (``CartPole-v1``, ``Acrobot-v1``, ``Pendulum-v1``; see
         :mod:`robustdrl.envs.native`): discrete for QR-DQN, continuous for TQC/SAC, either for PPO.
       config: a named config or config instance, as for the agent classes.
-      seeds, alphas, penalize: the grid; agents are ordered penalize-major, then α, then seed. SAC
-        and PPO have no return distribution: α must be 0 (penalize is recorded, not used).
+      seeds: the grid's seeds; agents are ordered penalize-major, then α, then seed.
+      alphas: the grid's α values. SAC and PPO have no return distribution: α must be 0.
+      penalize: the grid's penalize modes (recorded, not used, for SAC and PPO).
       agents: an explicit list of {"seed", "alpha", "penalize"} instead of the grid.
       total_timesteps: env steps per agent.
       env_params: training physics (nominal by default).

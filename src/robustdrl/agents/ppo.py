@@ -1,12 +1,12 @@
 """PPO, the paper's baseline for the discrete comparisons (CartPole-v1, Acrobot-v1).
 
 Proximal Policy Optimization (Schulman et al. 2017, arXiv:1707.06347), in the form of
-Stable-Baselines3's implementation, which the paper's baselines used (seed §5, appendix D).
+Stable-Baselines3's implementation, which the paper's baselines used (paper §5, appendix D).
 Equation numbers below are the PPO paper's.
 
 - Probability ratio r_t(θ) = π_θ(a_t|s_t) / π_θold(a_t|s_t), computed as exp(log π_θ − log π_θold).
 - Clipped surrogate (eq. 7):  L^CLIP(θ) = Ê_t[ min( r_t(θ) Â_t, clip(r_t(θ), 1 − ε, 1 + ε) Â_t ) ].
-- Combined objective (eq. 9): L^{CLIP+VF+S}(θ) = Ê_t[ L^CLIP_t(θ) − c_1 L^VF_t(θ) + c_2 S[π_θ](s_t) ],
+- Combined objective (eq. 9): L^{CLIP+VF+S}(θ) = Ê_t[ L^CLIP_t(θ) − c_1 L^VF_t(θ) + c_2 S[π_θ(·|s_t)] ],
   with L^VF_t = (V_θ(s_t) − V_t^targ)² and S the policy entropy. We *minimise* its negative:
   ``loss = −L^CLIP + vf_coef · mean((V − V^targ)²) − ent_coef · mean(S)``. The actor and the critic
   are separate networks (SB3's default), but one optimiser steps both, so the loss is one sum.
@@ -64,7 +64,7 @@ SCHEDULES = ("constant", "linear")
 class PPOConfig:
     """Hyperparameters of PPO.
 
-    The named configs take every value the seed's tables give (appendix D, PPO columns) and complete
+    The named configs take every value the paper's tables give (appendix D, PPO columns) and complete
     them with RL Zoo's tuned PPO settings (``hyperparams/ppo.yml``) where the tables are silent.
 
     ``ppo-cartpole`` — from the paper: learning rate 3e-4, γ = 0.99, minibatch 256, GAE λ = 0.8,
@@ -154,9 +154,9 @@ class PPOConfig:
 
 
 CONFIGS: dict[str, PPOConfig] = {
-    # Seed appendix D, PPO column of "best hyperparameters for CartPole-v1" + RL Zoo (see docstring).
+    # Paper appendix D, PPO column of "best hyperparameters for CartPole-v1" + RL Zoo (see docstring).
     "ppo-cartpole": PPOConfig(),
-    # Seed appendix D, PPO column of "best hyperparameters for Acrobot-v1" + RL Zoo (see docstring).
+    # Paper appendix D, PPO column of "best hyperparameters for Acrobot-v1" + RL Zoo (see docstring).
     "ppo-acrobot": PPOConfig(
         lr_schedule="constant",
         n_envs=16,
@@ -399,7 +399,7 @@ def ppo_loss(params: Any, batch: Minibatch, clip_range: Array | float, *, config
              continuous: bool) -> tuple[Array, dict[str, Array]]:
     """The negated combined objective of PPO eq. 9 on one minibatch, and diagnostics.
 
-    loss = −L^CLIP + c_1 · mean((V_θ(s) − V^targ)²) − c_2 · mean(S[π_θ](s)), with the advantages
+    loss = −L^CLIP + c_1 · mean((V_θ(s) − V^targ)²) − c_2 · mean(S[π_θ(·|s)]), with the advantages
     normalised over the minibatch first when ``normalize_advantage`` (std with Bessel's correction,
     + 1e-8, as SB3 does with torch's ``std``).
     """
@@ -523,7 +523,8 @@ class PPO(Agent):
       env: a Gymnasium env id (the training envs are built from it with
         :func:`robustdrl.envs.make_env` and ``env_params``) with a ``Discrete`` or ``Box`` action
         space. An env instance is accepted for prediction; training needs its registered id.
-      alpha, penalize: accepted for a uniform interface, ignored (PPO has no return distribution).
+      alpha: accepted for a uniform interface, ignored (PPO has no return distribution).
+      penalize: accepted for a uniform interface, ignored.
       seed: seeds the initialisation, action sampling, minibatch order and env resets
         (env i of the vector env is reset with ``seed + i``).
       config: a name in :data:`CONFIGS`, a :class:`PPOConfig`, or None for the config named after the

@@ -1,6 +1,6 @@
 """Build the shipped pretrained models from finished sweeps (``robustdrl reproduce cartpole`` etc.).
 
-    python scripts/make_pretrained.py results/cartpole results/acrobot
+    python scripts/make_pretrained.py results/cartpole results/acrobot results/hopper-cpu
 
 For every complete cell of each sweep folder: write the policy state in the shipped format
 (``robustdrl.pretrained``) to ``src/robustdrl/pretrained_models/EXPERIMENT/MODEL.safetensors``,
@@ -39,7 +39,11 @@ from robustdrl.pretrained import (
 
 
 def model_name(cell: dict) -> str:
+    """``qrdqn-a{α}[-{penalize}]-s{seed}``, ``tqc-a{α}-s{seed}``, or ``{algo}-s{seed}`` for the
+    algorithms without a return distribution (PPO, SAC)."""
     seed = f"s{cell['seed']}"
+    if cell["algo"] == "tqc":
+        return f"tqc-a{float(cell['alpha']):g}-{seed}"
     if cell["algo"] != "qrdqn":
         return f"{cell['algo']}-{seed}"
     alpha = f"a{float(cell['alpha']):g}"
@@ -104,13 +108,13 @@ def main(argv: list[str] | None = None) -> int:
                                                                       kv[1]["run"]["penalize"], kv[1]["run"]["alpha"],
                                                                       kv[1]["run"]["seed"])):
         run = entry["run"]
-        group = (key.split("/")[0], run["algo"], run["alpha"] if run["algo"] == "qrdqn" else "–", run["penalize"])
+        group = (key.split("/")[0], run["algo"], run["alpha"] if run["algo"] in ("qrdqn", "tqc") else "–", run["penalize"])
         groups.setdefault(group, []).append(f"{entry['nominal']['mean']:.1f}")
     print("\n| experiment | algo | α | penalize | models | nominal return per seed (20 episodes) |")
     print("|---|---|---|---|---|---|")
     for (experiment, algo, alpha, penalize), values in groups.items():
         first = [k for k, v in index["models"].items() if k.startswith(experiment + "/") and v["run"]["algo"] == algo
-                 and (algo != "qrdqn" or (v["run"]["alpha"] == alpha and v["run"]["penalize"] == penalize))]
+                 and (algo not in ("qrdqn", "tqc") or (v["run"]["alpha"] == alpha and v["run"]["penalize"] == penalize))]
         pattern = sorted(first)[0].rsplit("-s", 1)[0] + "-s{seed}"
         print(f"| {experiment} | {algo} | {alpha} | {penalize} | `pretrained:{pattern}` | {' · '.join(values)} |")
     return 0

@@ -138,9 +138,9 @@ def restore_pytree(arrays: Mapping[str, np.ndarray], template: Any, what: str) -
     leaves = []
     for leaf_path, leaf in leaves_with_path:
         key = _path_key(leaf_path)
-        expected = np.asarray(jax.device_get(leaf))
+        shape, dtype = tuple(leaf.shape), np.dtype(leaf.dtype)  # arrays or jax.ShapeDtypeStruct
         value = arrays.get(key)
-        if value is None or value.shape != expected.shape or value.dtype != expected.dtype:
+        if value is None or value.shape != shape or value.dtype != dtype:
             raise CheckpointError(f"checkpoint's {what} does not match this agent ({key!r}); it belongs to another run")
         leaves.append(jax.numpy.asarray(value))
     return jax.tree_util.tree_unflatten(treedef, leaves)

@@ -16,6 +16,7 @@ from typing import Annotated, Any
 
 import typer
 
+from robustdrl.checkpoint import CHECKPOINT_FILE
 from robustdrl.errors import InvalidInputError
 
 app = typer.Typer(
@@ -67,7 +68,10 @@ def train(
     overwrite: Annotated[bool, typer.Option(help="Replace a run already in --out.")] = False,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a config field: key=value (repeatable).")] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
-    checkpoint_every: Annotated[int, typer.Option(help="Save the run folder every N steps (0: only at the end).")] = 0,
+    checkpoint_every: Annotated[int, typer.Option(
+        help="Write a resumable checkpoint every N steps into .OUT.partial/ beside --out (0: none).")] = 0,
+    resume: Annotated[bool, typer.Option(
+        help="Continue the run checkpointed in .OUT.partial/ (the same arguments); without one, start it.")] = False,
     backend: Annotated[str, typer.Option(
         help="auto: the fully jitted JAX loop for qrdqn on a JAX-native env (CartPole, Acrobot), else the "
              "Gymnasium host loop; jax: the jitted loop (qrdqn, tqc, sac, ppo on CartPole, Acrobot, Pendulum); "
@@ -75,9 +79,48 @@ def train(
     cores: Annotated[int | None, typer.Option(
         help="Pin training to this many CPU cores (small networks train ~1.5x faster on one pinned core).")] = None,
 ) -> None:
-    """Train an agent and write its run folder (config.json, model.safetensors, metrics.csv, tb/)."""
+    """Train an agent and write its run folder (config.json, model.safetensors, metrics.csv, tb/).
+
+    With ``--checkpoint-every N`` the run trains in ``.OUT.partial/`` beside ``--out`` and writes a
+    checkpoint there every N steps; if it is killed, rerunning the same command with ``--resume``
+    continues from the last checkpoint and ends exactly where the uninterrupted run would.
+    """
+    _check_train_args(steps, seed, checkpoint_every, out, overwrite)
+    _pin_cores(cores)
+    agent = _build_agent(algo, env, alpha, penalize, seed, config, set_ or [])
+    use_jax = _use_fast_path(backend, algo, env)
+    if use_jax and (checkpoint_every or resume):
+        fail("--checkpoint-every and --resume need the Gymnasium host loop: add --backend gymnasium")
+    partial = out.parent / f".{out.name}.partial"
+    agent = _resume_or_start(agent, partial, steps, resume, checkpoint_every)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    checkpointed = bool(checkpoint_every or resume)
+    if checkpointed:
+        partial.mkdir(exist_ok=True)
+        staging = partial
+    else:
+        staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.training-"))
+    try:
+        started = time.perf_counter()
+        agent = _train_agent(agent, steps, use_jax, staging, progress, checkpoint_every or None)
+        elapsed = time.perf_counter() - started
+        agent.save(staging)
+        (staging / CHECKPOINT_FILE).unlink(missing_ok=True)  # the finished run folder holds no checkpoint
+        _swap_into_place(staging, out)
+    except BaseException:
+        if not checkpointed:  # a checkpointed run keeps its folder: --resume continues it
+            shutil.rmtree(staging, ignore_errors=True)
+        raise
+    recent = [row["episode_return"] for row in agent.metrics[-10:]]
+    mean_recent = sum(recent) / len(recent) if recent else float("nan")
+    typer.echo(
+        f"trained {algo} on {env} for {steps} steps in {elapsed:.1f} s ({steps / elapsed:.0f} steps/s); "
+        f"{len(agent.metrics)} episodes, last-10 mean return {mean_recent:.1f}; run folder {out}"
+    )
+
+
+def _check_train_args(steps: int, seed: int, checkpoint_every: int, out: Path, overwrite: bool) -> None:
     from robustdrl import runs
-    from robustdrl.agents.base import agent_class
 
     if steps <= 0:
         fail(f"--steps must be > 0, got {steps}")
@@ -89,63 +132,106 @@ def train(
         fail(f"--out {out} exists and is not a folder")
     if runs.is_run_folder(out) and not overwrite:
         fail(f"--out {out} already holds a run; pass --overwrite to replace it")
-    from robustdrl.envs.native import is_native
-    from robustdrl.fastpath import AUTO_FAST_ALGOS, FAST_ALGOS, train_many
 
-    if cores is not None:
-        import os
 
-        allowed = sorted(os.sched_getaffinity(0))
-        if not 1 <= cores <= len(allowed):
-            fail(f"--cores must be between 1 and {len(allowed)} (the cores this process may use), got {cores}")
-        # Before the first JAX computation, so XLA's thread pool is created on the pinned cores.
-        os.sched_setaffinity(0, allowed[:cores])
+def _pin_cores(cores: int | None) -> None:
+    if cores is None:
+        return
+    import os
+
+    allowed = sorted(os.sched_getaffinity(0))
+    if not 1 <= cores <= len(allowed):
+        fail(f"--cores must be between 1 and {len(allowed)} (the cores this process may use), got {cores}")
+    # Before the first JAX computation, so XLA's thread pool is created on the pinned cores.
+    os.sched_setaffinity(0, allowed[:cores])
+
+
+def _build_agent(algo: str, env: str, alpha: float, penalize: str, seed: int, config: str | None,
+                 settings: list[str]) -> Any:
+    """The agent to train; building it validates env id, action space, config name, overrides, α
+    and penalize before anything is written."""
+    from robustdrl.agents.base import agent_class
+
+    agent_cls = agent_class(algo)
+    return agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **parse_overrides(settings))
+
+
+def _use_fast_path(backend: str, algo: str, env: str) -> bool:
+    from robustdrl.envs.native import NATIVE_ENVS, is_native
+    from robustdrl.fastpath import AUTO_FAST_ALGOS, FAST_ALGOS
+
     if backend not in ("auto", "jax", "gymnasium"):
         fail(f"--backend must be auto, jax or gymnasium; got {backend!r}")
-    agent_cls = agent_class(algo)
-    overrides = parse_overrides(set_ or [])
-    # Building the agent validates env id, action space, config name, overrides, alpha and penalize
-    # before anything is written.
-    agent = agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **overrides)
     fast_ok = algo in FAST_ALGOS and is_native(env)
     if backend == "jax" and not fast_ok:
-        fail(f"--backend jax needs a JAX-native env ({', '.join(sorted(['CartPole-v1', 'Acrobot-v1', 'Pendulum-v1']))}) "
+        fail(f"--backend jax needs a JAX-native env ({', '.join(sorted(NATIVE_ENVS))}) "
              f"and an algo in {', '.join(FAST_ALGOS)}; got {algo} on {env}")
-    use_jax = backend == "jax" or (backend == "auto" and fast_ok and algo in AUTO_FAST_ALGOS)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.training-"))
-    try:
-        started = time.perf_counter()
-        if use_jax:
-            if progress:
-                typer.echo(f"training {algo} on {env} with the fully jitted JAX loop (one compiled program)...", err=True)
-            result = train_many(algo, env, agent.config, seeds=[seed], alphas=[alpha], penalize=penalize,
-                                total_timesteps=steps)
-            config_name = agent.config_name
-            agent = result.to_agent(0)
-            agent.config_name = config_name
-            write_tensorboard(staging, agent.metrics)
-        else:
-            agent.learn(steps, progress_bar=progress, log_dir=staging, checkpoint_every=checkpoint_every or None)
-        elapsed = time.perf_counter() - started
-        agent.save(staging)
-        # Swap the finished run into place: --out holds either the complete new run or the old one.
-        if out.exists():
-            trash = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old-"))
-            out.rename(trash / "run")
-            staging.rename(out)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            staging.rename(out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    recent = [row["episode_return"] for row in agent.metrics[-10:]]
-    mean_recent = sum(recent) / len(recent) if recent else float("nan")
-    typer.echo(
-        f"trained {algo} on {env} for {steps} steps in {elapsed:.1f} s ({steps / elapsed:.0f} steps/s); "
-        f"{len(agent.metrics)} episodes, last-10 mean return {mean_recent:.1f}; run folder {out}"
-    )
+    return backend == "jax" or (backend == "auto" and fast_ok and algo in AUTO_FAST_ALGOS)
+
+
+def _resume_or_start(agent: Any, partial: Path, steps: int, resume: bool, checkpoint_every: int) -> Any:
+    """The agent of the checkpoint in ``partial`` with ``--resume`` (checked to be this run), else
+    ``agent``; a checkpoint left there is never discarded silently."""
+    from robustdrl.checkpoint import read_checkpoint
+
+    checkpoint = partial / CHECKPOINT_FILE
+    if not checkpoint.exists():
+        if resume:
+            typer.echo(f"no checkpoint in {partial}: training from step 0", err=True)
+        return agent
+    if not resume:
+        fail(f"{partial} holds a checkpoint of an interrupted run: pass --resume to continue it, "
+             "or delete the folder to start again")
+    _, meta = read_checkpoint(checkpoint)
+    mismatch = _checkpoint_mismatch(agent.describe(), meta, steps)
+    if mismatch:
+        fail(f"the checkpoint in {partial} is of another run ({mismatch}); use that run's arguments, "
+             "or delete the folder to start again")
+    resumed = type(agent).from_checkpoint(checkpoint)
+    resumed.config_name = agent.config_name
+    typer.echo(f"resuming from the checkpoint at step {resumed.num_timesteps} in {partial}", err=True)
+    return resumed
+
+
+def _checkpoint_mismatch(wanted: dict[str, Any], meta: dict[str, Any], steps: int) -> str:
+    run = meta.get("run", {})
+    for key in ("algo", "env_id", "env_params", "alpha", "penalize", "seed", "config"):
+        if run.get(key) != wanted.get(key):
+            return f"{key} {run.get(key)!r} there, {wanted.get(key)!r} asked"
+    total = meta.get("loop", {}).get("total_timesteps")
+    if total != steps:
+        return f"--steps {total} there, {steps} asked"
+    return ""
+
+
+def _train_agent(agent: Any, steps: int, use_jax: bool, folder: Path, progress: bool,
+                 checkpoint_every: int | None) -> Any:
+    """Train on the chosen loop; the host loop logs (and checkpoints) into ``folder``."""
+    if not use_jax:
+        agent.learn(steps, progress_bar=progress, log_dir=folder, checkpoint_every=checkpoint_every)
+        return agent
+    from robustdrl.fastpath import train_many
+
+    if progress:
+        typer.echo(f"training {agent.algo} on {agent.env_id} with the fully jitted JAX loop (one compiled program)...",
+                   err=True)
+    result = train_many(agent.algo, agent.env_id, agent.config, seeds=[agent.seed], alphas=[agent.alpha],
+                        penalize=agent.penalize, total_timesteps=steps)
+    trained = result.to_agent(0)
+    trained.config_name = agent.config_name
+    write_tensorboard(folder, trained.metrics)
+    return trained
+
+
+def _swap_into_place(staging: Path, out: Path) -> None:
+    """--out holds either the complete new run or the old one, whenever the process dies."""
+    if out.exists():
+        trash = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old-"))
+        out.rename(trash / "run")
+        staging.rename(out)
+        shutil.rmtree(trash, ignore_errors=True)
+    else:
+        staging.rename(out)
 
 
 def write_tensorboard(folder: Path, metrics: list[dict[str, Any]]) -> None:
@@ -358,6 +444,7 @@ def reproduce(
         fail(f"unknown experiment {experiment!r}; allowed: {', '.join(REPRODUCIBLE)}")
     spec = load_experiment(experiment, quick=quick, tier=tier)
     folder = out if out is not None else Path("results") / (f"{experiment}-{spec.tier}" if spec.tier else experiment)
+    _print_projection(spec, folder, workers)
     if experiment in FULL_COST and spec.tier is None:
         typer.echo(f"note: the full {experiment} experiment is {FULL_COST[experiment]}; consider "
                    "--backend ray --address ADDR on a cluster, or --quick for a smoke run.", err=True)
@@ -368,6 +455,18 @@ def reproduce(
     if summary.failures:
         raise CellsFailed(f"{len(summary.failures)} of {summary.cells} cells failed; see {folder / 'failures.csv'} "
                           "(rerun the command to retry them)")
+
+
+def _print_projection(spec: Any, folder: Path, workers: int | None) -> None:
+    """The projected wall time of the cells still to run, from measured per-step costs."""
+    import os
+
+    from robustdrl.experiments.cost import project
+    from robustdrl.experiments.sweep import pending_cells
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    typer.echo(f"{spec.name}{f' --tier {spec.tier}' if spec.tier else ''}: "
+               f"{project(pending_cells(spec, folder), workers or min(2, cores)).describe()}", err=True)
 
 
 def run(argv: list[str] | None = None) -> int:

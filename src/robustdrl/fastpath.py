@@ -22,9 +22,11 @@ statistics updated at every step, linear schedules over the run.
 from __future__ import annotations
 
 import itertools
+import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -32,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from robustdrl.agents import ppo, qrdqn, tqc
-from robustdrl.configs import check_alpha, check_penalize
+from robustdrl.configs import check_alpha, check_penalize, config_to_dict
 from robustdrl.envs.native import NativeEnv, make_native
 from robustdrl.errors import InvalidInputError
 from robustdrl.replay import Transition, replay_add, replay_init
@@ -152,9 +154,28 @@ def _soft_actor_critic_pieces(env: NativeEnv, config: Any, head: tqc.CriticHead,
                            jnp.float32, config.train_freq, config.learning_starts, config.buffer_size)
 
 
-def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: int):
-    """Pure functions for one agent: init (key, α_train, α_test) -> state and run (state, key,
-    α_train, α_test, physics) -> (final state, curve); plus the env step ending each phase."""
+@dataclass(frozen=True)
+class RunProgram:
+    """One agent's run as pure functions, for ``train_many`` to jit, vmap and drive in chunks.
+
+    ``init(key, α_train, α_test) -> state``; ``begin(state, key, α_train, α_test, physics) -> carry``
+    (the loop's whole state: agent, replay or envs, keys); ``advance(carry, indices, physics, train)
+    -> (carry, (mean_return, episodes))`` runs the phases (rollouts for PPO) ``indices``; the run is
+    ``begin`` then ``advance`` over each segment ``(first, end, train)`` in turn, so running a
+    segment in several chunks computes the same numbers. ``steps``: the env step ending each phase.
+    """
+
+    init: Callable[..., Any]
+    begin: Callable[..., Any]
+    advance: Callable[..., Any]
+    segments: tuple[tuple[int, int, bool], ...]
+    steps: np.ndarray
+    steps_per_phase: int
+
+
+def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: int) -> RunProgram:
+    """The off-policy loop of one agent: a warm segment of phases without training, then phases
+    of ``train_freq`` env steps each followed by a training phase."""
     freq = pieces.train_freq
     n_phases = total_timesteps // freq
     if n_phases < 1:
@@ -166,49 +187,47 @@ def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: in
     def init(key, alpha_train, alpha_test):
         return pieces.init(jax.random.split(key, 3)[0], alpha_train, alpha_test)
 
-    def run(state, key, alpha_train, alpha_test, physics):
+    def begin(state, key, alpha_train, alpha_test, physics):
         _, env_key, loop_key = jax.random.split(key, 3)
         buffer = replay_init(capacity, (env.obs_dim,), pieces.action_shape, pieces.action_dtype)
         env_state, obs = env.reset(env_key, physics)
+        return (state, buffer, env_state, obs, jnp.float32(0.0), loop_key)
 
-        def env_step(carry, _):
-            state, env_state, obs, episode_return, key, step = carry
-            key, act_key, reset_key = jax.random.split(key, 3)
-            action = pieces.behaviour(state, obs, act_key, step)
-            next_state, next_obs, reward, terminated, truncated = env.step(env_state, pieces.to_env(action), physics)
-            done = terminated | truncated
-            transition = Transition(obs, action, reward, next_obs, terminated, truncated)
-            reset_state, reset_obs = env.reset(reset_key, physics)
-            env_state = jax.tree.map(lambda r, n: jnp.where(done, r, n), reset_state, next_state)
-            finished_return = episode_return + reward
-            carry = (state, env_state, jnp.where(done, reset_obs, next_obs),
-                     jnp.where(done, 0.0, finished_return), key, step + 1)
-            return carry, (transition, done, finished_return)
+    def env_step(carry, physics):
+        state, env_state, obs, episode_return, key, step = carry
+        key, act_key, reset_key = jax.random.split(key, 3)
+        action = pieces.behaviour(state, obs, act_key, step)
+        next_state, next_obs, reward, terminated, truncated = env.step(env_state, pieces.to_env(action), physics)
+        done = terminated | truncated
+        transition = Transition(obs, action, reward, next_obs, terminated, truncated)
+        reset_state, reset_obs = env.reset(reset_key, physics)
+        env_state = jax.tree.map(lambda r, n: jnp.where(done, r, n), reset_state, next_state)
+        finished_return = episode_return + reward
+        carry = (state, env_state, jnp.where(done, reset_obs, next_obs),
+                 jnp.where(done, 0.0, finished_return), key, step + 1)
+        return carry, (transition, done, finished_return)
 
-        def phase(carry, phase_index, train: bool):
-            state, buffer, env_state, obs, episode_return, key = carry
-            start = phase_index * freq
-            (state, env_state, obs, episode_return, key, _), (transitions, done, returns) = jax.lax.scan(
-                env_step, (state, env_state, obs, episode_return, key, start), None, length=freq)
-            buffer = replay_add(buffer, transitions)
-            if train:
-                state = pieces.train(state, buffer, start, start + freq)
-            episodes = done.sum()
-            mean_return = jnp.where(episodes > 0, (returns * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
-            return (state, buffer, env_state, obs, episode_return, key), (mean_return, episodes)
+    def phase(carry, phase_index, physics, train: bool):
+        state, buffer, env_state, obs, episode_return, key = carry
+        start = phase_index * freq
+        (state, env_state, obs, episode_return, key, _), (transitions, done, returns) = jax.lax.scan(
+            lambda c, _: env_step(c, physics), (state, env_state, obs, episode_return, key, start), None, length=freq)
+        buffer = replay_add(buffer, transitions)
+        if train:
+            state = pieces.train(state, buffer, start, start + freq)
+        episodes = done.sum()
+        mean_return = jnp.where(episodes > 0, (returns * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
+        return (state, buffer, env_state, obs, episode_return, key), (mean_return, episodes)
 
-        carry = (state, buffer, env_state, obs, jnp.float32(0.0), loop_key)
-        carry, warm_curve = jax.lax.scan(lambda c, i: phase(c, i, False), carry, jnp.arange(warm_phases))
-        carry, train_curve = jax.lax.scan(lambda c, i: phase(c, i, True), carry, jnp.arange(warm_phases, n_phases))
-        curve = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), warm_curve, train_curve)
-        return carry[0], curve
+    def advance(carry, indices, physics, train: bool):
+        return jax.lax.scan(lambda c, i: phase(c, i, physics, train), carry, indices)
 
     steps = (np.arange(n_phases) + 1) * freq
-    return init, run, steps
+    return RunProgram(init, begin, advance, ((0, warm_phases, False), (warm_phases, n_phases, True)), steps, freq)
 
 
-def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int):
-    """PPO's host loop as pure functions init and run, as :func:`_off_policy_run`; α unused."""
+def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int) -> RunProgram:
+    """PPO's host loop as a :class:`RunProgram` of rollouts (one segment); α unused."""
     n_envs, n_steps = config.n_envs, config.n_steps
     n_rollouts = math.ceil(total_timesteps / (n_envs * n_steps))
     continuous = not env.discrete
@@ -226,14 +245,16 @@ def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int):
     def init(key, alpha_train, alpha_test):
         return ppo.init(jax.random.split(key, 3)[0], (env.obs_dim,), action_dim, continuous, config)
 
-    def run(state, key, alpha_train, alpha_test, physics):
+    def begin(state, key, alpha_train, alpha_test, physics):
         _, env_key, loop_key = jax.random.split(key, 3)
         env_states, raw_obs = reset_many(jax.random.split(env_key, n_envs), physics)
         obs_stats = state.obs_stats
         if config.normalize_obs:  # the reset observations enter the statistics first, as on the host
             obs_stats = ppo.running_stats_update(obs_stats, raw_obs)
         zeros = jnp.zeros(n_envs, jnp.float32)
+        return (state, env_states, raw_obs, obs_stats, zeros, zeros, loop_key)
 
+    def advance(carry, indices, physics, train: bool):
         def env_step(carry, _):
             params, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key = carry
             key, sample_key, reset_key = jax.random.split(key, 3)
@@ -279,12 +300,10 @@ def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int):
             mean_return = jnp.where(episodes > 0, (finished * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
             return (state, env_states, raw_obs, obs_stats, discounted, episode_returns, key), (mean_return, episodes)
 
-        carry = (state, env_states, raw_obs, obs_stats, zeros, zeros, loop_key)
-        carry, curve = jax.lax.scan(rollout, carry, jnp.arange(n_rollouts))
-        return carry[0], curve
+        return jax.lax.scan(rollout, carry, indices)
 
     steps = (np.arange(n_rollouts) + 1) * n_envs * n_steps
-    return init, run, steps
+    return RunProgram(init, begin, advance, ((0, n_rollouts, True),), steps, n_envs * n_steps)
 
 
 def _policy(algo: str, env: NativeEnv, config: Any) -> Callable[[Any, jax.Array], jax.Array]:
@@ -346,6 +365,8 @@ def train_many(
     env_params: dict[str, Any] | None = None,
     agents: list[dict[str, Any]] | None = None,
     group_size: int | None = None,
+    checkpoint: str | Path | None = None,
+    checkpoint_every: int | None = None,
     **overrides: Any,
 ) -> SweepResult:
     """Train every (seed, α, penalize) combination in one jitted, vmapped program.
@@ -369,6 +390,10 @@ def train_many(
         the 25-agent CartPole sweep trains about 15% faster than with 13 agents vmapped per core
         (see ``bench/sweep_cartpole.py``). An agent's numbers do not depend on the group it ran in
         beyond float rounding.
+      checkpoint: a file to checkpoint the run in: the run goes in chunks of ``checkpoint_every``
+        env steps (whole phases; rollouts for PPO), the loop's whole state written there after
+        each. If the file exists, the run resumes from it (after checking it is this run's) and
+        ends with the numbers of an uninterrupted run.
     """
     from robustdrl.agents.base import agent_class
     from robustdrl.configs import replace_config, resolve_named_config
@@ -395,29 +420,136 @@ def train_many(
             raise InvalidInputError(f"{algo} has no return distribution to penalise: alphas must be [0]")
         agents = [{**a, "penalize": "none"} for a in agents]  # as the sweep records these agents
     physics = env.physics(**(env_params or {}))
-    init, run, steps = _make_run(algo, env, config, total_timesteps)
+    program = _make_run(algo, env, config, total_timesteps)
     keys = jnp.stack([jax.random.PRNGKey(a["seed"]) for a in agents])
     risk = [qrdqn.risk_params(a["alpha"], a["penalize"]) for a in agents]
-    alpha_train = jnp.stack([r.alpha_train for r in risk])
-    alpha_test = jnp.stack([r.alpha_test for r in risk])
-
-    def group(keys, alpha_train, alpha_test, physics):
-        # Initial states one agent at a time: XLA:CPU (jaxlib 0.10) can deadlock when two batched
-        # QR decompositions (PPO's orthogonal initialisation vmapped over several agents; 8 hang)
-        # run concurrently in one program. Initialisation is a negligible part of a run.
-        states = jax.lax.map(lambda xs: init(*xs), (keys, alpha_train, alpha_test))
-        return jax.vmap(run, in_axes=(0, 0, 0, 0, None))(states, keys, alpha_train, alpha_test, physics)
-
-    program = jax.jit(group)
+    inputs = (keys, jnp.stack([r.alpha_train for r in risk]), jnp.stack([r.alpha_test for r in risk]))
     size = len(agents) if group_size is None else group_size
-    outputs = [program(keys[i:i + size], alpha_train[i:i + size], alpha_test[i:i + size], physics)
-               for i in range(0, len(agents), size)]  # dispatched asynchronously; XLA runs them in turn
+    groups = [slice(i, i + size) for i in range(0, len(agents), size)]
+    if checkpoint is None:
+        one_shot = _one_shot_program(program)
+        # Dispatched asynchronously; XLA runs the groups in turn.
+        outputs = [one_shot(*(x[g] for x in inputs), physics) for g in groups]
+    else:
+        identity = {"algo": algo, "env_id": env_id, "env_params": dict(env_params or {}),
+                    "config": config_to_dict(config), "agents": agents, "total_timesteps": total_timesteps,
+                    "group_size": size}
+        outputs = _run_checkpointed(program, inputs, physics, groups, Path(checkpoint),
+                                    _check_checkpoint_every(checkpoint_every, program), identity)
     if len(outputs) > 1:
         outputs = [jax.tree.map(lambda *parts: jnp.concatenate(parts), *outputs)]
     states, (returns, episodes) = outputs[0]
     states = jax.block_until_ready(states)
-    return SweepResult(algo, env_id, config, config_name, total_timesteps, agents, states, steps,
+    return SweepResult(algo, env_id, config, config_name, total_timesteps, agents, states, program.steps,
                        np.asarray(returns, np.float64), np.asarray(episodes))
+
+
+def _vmapped_start(program: RunProgram):
+    def start(keys, alpha_train, alpha_test, physics):
+        # Initial states one agent at a time: XLA:CPU (jaxlib 0.10) can deadlock when two batched
+        # QR decompositions (PPO's orthogonal initialisation vmapped over several agents; 8 hang)
+        # run concurrently in one program. Initialisation is a negligible part of a run.
+        states = jax.lax.map(lambda xs: program.init(*xs), (keys, alpha_train, alpha_test))
+        return jax.vmap(program.begin, in_axes=(0, 0, 0, 0, None))(states, keys, alpha_train, alpha_test, physics)
+
+    return start
+
+
+def _vmapped_advance(program: RunProgram):
+    return jax.vmap(program.advance, in_axes=(0, None, None, None))
+
+
+def _one_shot_program(program: RunProgram):
+    """A whole group's run, every segment, as one compiled program."""
+    start, advance = _vmapped_start(program), _vmapped_advance(program)
+
+    def group(keys, alpha_train, alpha_test, physics):
+        carry = start(keys, alpha_train, alpha_test, physics)
+        curves = []
+        for first, end, train in program.segments:
+            carry, curve = advance(carry, jnp.arange(first, end), physics, train)
+            curves.append(curve)
+        return carry[0], jax.tree.map(lambda *parts: jnp.concatenate(parts, axis=1), *curves)
+
+    return jax.jit(group)
+
+
+def _check_checkpoint_every(checkpoint_every: Any, program: RunProgram) -> int:
+    """Phases per chunk: the checkpoint interval in env steps, in whole phases (rollouts for PPO)."""
+    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every <= 0:
+        raise InvalidInputError(f"checkpoint_every must be an integer > 0 with a checkpoint, got {checkpoint_every!r}")
+    return max(1, checkpoint_every // program.steps_per_phase)
+
+
+def _chunks(program: RunProgram, chunk: int) -> list[tuple[int, int, bool]]:
+    return [(lo, min(lo + chunk, end), train) for first, end, train in program.segments
+            for lo in range(first, end, chunk)]
+
+
+def _run_checkpointed(program: RunProgram, inputs: tuple, physics: Any, groups: list[slice], path: Path,
+                      chunk: int, identity: dict[str, Any]) -> list[Any]:
+    """Each group in chunks of ``chunk`` phases through one compiled chunk program, the loop's carry
+    written to ``path`` after every chunk; an existing checkpoint of the same run is resumed."""
+    start = jax.jit(_vmapped_start(program))
+    advance = jax.jit(_vmapped_advance(program), static_argnums=3)
+    carry_shape = lambda group: jax.eval_shape(start, *(x[group] for x in inputs), physics)  # noqa: E731
+    outputs, position = [], None
+    if path.exists():
+        outputs, position = _read_fast_checkpoint(path, identity, [carry_shape(g) for g in groups])
+    for index in range(len(outputs), len(groups)):
+        group = groups[index]
+        if position is not None:
+            (carry, curves, next_phase), position = position, None
+        else:
+            carry, curves, next_phase = start(*(x[group] for x in inputs), physics), [], 0
+        for lo, hi, train in _chunks(program, chunk):
+            if lo < next_phase:
+                continue
+            carry, curve = advance(carry, jnp.arange(lo, hi), physics, train)
+            curves.append(curve)
+            _write_fast_checkpoint(path, identity, outputs, (carry, curves, hi))
+        outputs.append((carry[0], _joined(curves)))
+    return outputs
+
+
+def _joined(curves: list[Any]) -> Any:
+    return jax.tree.map(lambda *parts: jnp.concatenate(parts, axis=1), *curves)
+
+
+def _write_fast_checkpoint(path: Path, identity: dict[str, Any], finished: list[Any], position: tuple) -> None:
+    from robustdrl.checkpoint import prefixed, pytree_arrays, write_checkpoint
+
+    carry, curves, next_phase = position
+    arrays = {**prefixed(pytree_arrays(carry), "carry"), **prefixed(pytree_arrays(_joined(curves)), "curve")}
+    for i, output in enumerate(finished):
+        arrays.update(prefixed(pytree_arrays(output), f"finished/{i}"))
+    write_checkpoint(path, arrays, {"fast": identity, "finished_groups": len(finished), "next_phase": next_phase})
+
+
+def _read_fast_checkpoint(path: Path, identity: dict[str, Any], carry_shapes: list[Any]) -> tuple[list[Any], tuple]:
+    """The finished groups' outputs and the current group's (carry, curves, next phase), checked
+    to belong to the run ``identity`` describes."""
+    from robustdrl.checkpoint import CheckpointError, read_checkpoint, restore_pytree, subtree
+
+    arrays, meta = read_checkpoint(path)
+    expected = json.loads(json.dumps(identity))
+    stored = meta.get("fast") or {}
+    if stored != expected:
+        differing = sorted(k for k in expected if stored.get(k) != expected[k])
+        raise CheckpointError(f"checkpoint {path} is of another run ({', '.join(differing) or 'format'} differ); "
+                              "delete it to train from step 0")
+    try:
+        done = int(meta["finished_groups"])
+        finished = []
+        for i in range(done):
+            part = subtree(arrays, f"finished/{i}")
+            curve = (jnp.asarray(part["1/0"]), jnp.asarray(part["1/1"]))
+            finished.append((restore_pytree(subtree(part, "0"), carry_shapes[i][0], "agent states"), curve))
+        carry = restore_pytree(subtree(arrays, "carry"), carry_shapes[done], "loop state")
+        curve = (jnp.asarray(arrays["curve/0"]), jnp.asarray(arrays["curve/1"]))
+        return finished, (carry, [curve], int(meta["next_phase"]))
+    except (KeyError, IndexError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {path} is incomplete ({exc}); delete it to train from step 0") from None
 
 
 def evaluate_many(result: SweepResult, param: str | None = None, values: Sequence[float] | None = None,

@@ -396,6 +396,18 @@ def _seed_range(summary: pd.DataFrame) -> str:
     return str(low) if low == high else f"{low}–{high}"
 
 
+def _tier_description(experiment: dict[str, Any]) -> str:
+    """The description of a named tier of a shipped (or still present) experiment file, if any."""
+    if not experiment.get("tier") or not experiment.get("name"):
+        return ""
+    from robustdrl.experiments.spec import load_experiment
+
+    try:
+        return load_experiment(experiment["name"], tier=experiment["tier"]).tier_description
+    except InvalidInputError:
+        return ""
+
+
 def _markdown(results_dir: Path, table: pd.DataFrame, summary: pd.DataFrame, baselines: set[str],
               figures: dict[str, str], skipped: list[str], ablation_alpha: float | None) -> str:
     experiment: dict[str, Any] = {}
@@ -407,6 +419,9 @@ def _markdown(results_dir: Path, table: pd.DataFrame, summary: pd.DataFrame, bas
     lines = [f"# Report: {name}", ""]
     if experiment.get("description"):
         lines += [str(experiment["description"]), ""]
+    departure = _tier_description(experiment)
+    if departure:
+        lines += [f"**Tier `{experiment['tier']}`** — how it departs from the paper: {departure}", ""]
     lines += [
         f"From `{results_dir / 'results.csv'}`: {len(table)} episodes, {table.groupby(CURVE_KEYS[:-1] + ['seed']).ngroups} "
         f"trained agents. Regenerate with `robustdrl report {results_dir}`.",

@@ -39,7 +39,7 @@ from __future__ import annotations
 import functools
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +52,8 @@ import optax
 from flax import struct
 from jax import Array
 
-from robustdrl.agents.base import Agent
+from robustdrl.agents.base import Agent, CheckpointSchedule, check_checkpoint_every
+from robustdrl.checkpoint import CHECKPOINT_FILE
 from robustdrl.configs import require
 from robustdrl.errors import InvalidInputError
 from robustdrl.networks import ACTIVATIONS, MLP
@@ -512,6 +513,19 @@ def compiled_functions(config: PPOConfig, action_dim: int, continuous: bool) -> 
 # ----------------------------------------------------------------------------------------------
 
 
+@dataclass
+class PPOLoop:
+    """The host loop's state between rollouts, beyond the agent state and the training envs."""
+
+    start_step: int
+    total_timesteps: int
+    key: Array  # the behaviour policy's sampling key
+    obs_stats: RunningStats  # float64 on the host; float32 copies go into the state per update
+    return_stats: RunningStats
+    last_metrics: dict[str, float] = field(default_factory=dict)
+    elapsed: float = 0.0
+
+
 class PPO(Agent):
     """PPO in Stable-Baselines3's shape, trained on ``n_envs`` copies of the env.
 
@@ -592,152 +606,210 @@ class PPO(Agent):
         """Train for at least ``total_timesteps`` env steps (all envs together).
 
         Args:
-          total_timesteps: env steps to collect (> 0); rounded up to whole rollouts.
+          total_timesteps: env steps to collect (> 0); rounded up to whole rollouts. An agent made
+            by :meth:`from_checkpoint` finishes the checkpointed call and needs its ``total_timesteps``.
           progress_bar: show a progress bar (tqdm).
           log_dir: if given, write TensorBoard events to ``log_dir/tb`` and, with ``checkpoint_every``,
-            save the run folder there every ``checkpoint_every`` steps.
+            save the run folder and a resumable checkpoint there every ``checkpoint_every`` steps
+            (at the end of the rollout that passes them).
 
         Calling ``learn`` again continues the same episodes; schedules restart from their initial
         value for every call (they run over that call's ``total_timesteps``).
         """
         if not isinstance(total_timesteps, int | np.integer) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
             raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
-        if checkpoint_every is not None and (not isinstance(checkpoint_every, int | np.integer) or checkpoint_every <= 0):
-            raise InvalidInputError(f"checkpoint_every must be an integer > 0 or None, got {checkpoint_every!r}")
+        check_checkpoint_every(checkpoint_every)
         if self.env is None:
             raise InvalidInputError("this agent has no env (loaded without one); pass env= to load() to train")
-        config = self.config
-        total_timesteps = int(total_timesteps)
+        loop = self._take_resumed_loop(int(total_timesteps)) or self._start_loop(int(total_timesteps))
+        writer, bar = self._open_logging(loop.total_timesteps, progress_bar, log_dir)
+        buffers = self._rollout_buffers()
+        checkpoints = CheckpointSchedule(loop.start_step, checkpoint_every if log_dir is not None else None,
+                                         self.num_timesteps)
+        started = time.perf_counter() - loop.elapsed
+        try:
+            while self.num_timesteps - loop.start_step < loop.total_timesteps:
+                rollout = self._collect_rollout(loop, buffers, writer, started)
+                self._update_on(loop, rollout, writer)
+                if bar is not None:
+                    bar.update(min(self.num_timesteps - loop.start_step, loop.total_timesteps) - bar.n)
+                    if self.metrics:
+                        bar.set_postfix(ret=f"{self.metrics[-1]['episode_return']:.1f}", refresh=False)
+                if checkpoints.due(self.num_timesteps):
+                    loop.elapsed = time.perf_counter() - started
+                    self.save(log_dir)
+                    self.save_checkpoint(Path(log_dir) / CHECKPOINT_FILE, loop)
+        finally:
+            if bar is not None:
+                bar.close()
+            if writer is not None:
+                writer.close()
+        self.last_train_metrics = loop.last_metrics
+        jax.block_until_ready(self.state)
+        return self
+
+    # -- the steps of the host loop ------------------------------------------------------------
+
+    def _start_loop(self, total_timesteps: int) -> PPOLoop:
+        """A fresh learn call: the vector env (reset on the first call), host statistics, the key."""
         if getattr(self, "_envs", None) is None:
             self._envs = self._make_vector_env()
             seed = self.seed if self.num_timesteps == 0 else self.seed + self.num_timesteps
             raw_obs, _ = self._envs.reset(seed=seed)
             self._raw_obs = np.asarray(raw_obs, np.float32)
             self._reset_pending = True  # the reset obs still has to enter the running statistics
-            self._episode_returns = np.zeros(config.n_envs)
-            self._episode_lengths = np.zeros(config.n_envs, np.int64)
-            self._discounted_returns = np.zeros(config.n_envs)
-        envs = self._envs
-        writer, bar = self._open_logging(total_timesteps, progress_bar, log_dir)
-
+            self._episode_returns = np.zeros(self.config.n_envs)
+            self._episode_lengths = np.zeros(self.config.n_envs, np.int64)
+            self._discounted_returns = np.zeros(self.config.n_envs)
         # Running statistics live on the host (float64) during the call and go back into the state
         # before every update, so the state — and a checkpoint — always holds the current ones.
         obs_stats = jax.tree.map(lambda x: np.asarray(x, np.float64), self.state.obs_stats)
         return_stats = jax.tree.map(lambda x: np.asarray(x, np.float64), self.state.return_stats)
-
-        def to_policy_obs(raw: np.ndarray) -> np.ndarray:
-            if not config.normalize_obs:
-                return raw
-            return normalize(obs_stats, raw, config.clip_obs).astype(np.float32)
-
-        if self._reset_pending and config.normalize_obs:
+        if self._reset_pending and self.config.normalize_obs:
             obs_stats = running_stats_update(obs_stats, self._raw_obs.astype(np.float64))
         self._reset_pending = False
-        obs = to_policy_obs(self._raw_obs)
-
-        T, N = config.n_steps, config.n_envs
-        obs_shape = self.obs_shape
-        action_shape = (N, self.action_dim) if self.continuous else (N,)
-        buf_obs = np.zeros((T, N, *obs_shape), np.float32)
-        buf_next_obs = np.zeros((T, N, *obs_shape), np.float32)
-        buf_actions = np.zeros((T, *action_shape), np.float32 if self.continuous else np.int32)
-        buf_log_probs = np.zeros((T, N), np.float32)
-        buf_rewards = np.zeros((T, N), np.float32)
-        buf_terminated = np.zeros((T, N), bool)
-        buf_truncated = np.zeros((T, N), bool)
-
         key = jax.random.fold_in(self.state.key, 0x5EED)
-        start_step = self.num_timesteps
-        next_checkpoint = start_step + checkpoint_every if checkpoint_every else None
-        last_metrics: dict[str, float] = {}
-        started = time.perf_counter()
-        try:
-            while self.num_timesteps - start_step < total_timesteps:
-                for t in range(T):
-                    key, actions, log_probs = self._behaviour(self.state.params, obs, key)
-                    actions = np.asarray(actions)
-                    raw_next, rewards, terminated, truncated, info = envs.step(self._env_actions(actions))
-                    raw_next = np.asarray(raw_next, np.float32)
-                    rewards = np.asarray(rewards, np.float64)
-                    done = terminated | truncated
-                    self.num_timesteps += N
+        return PPOLoop(self.num_timesteps, total_timesteps, key, obs_stats, return_stats)
 
-                    true_next_raw = raw_next.copy()  # successor of obs: the final obs where an episode ended
-                    if done.any():
-                        for i in np.flatnonzero(info["_final_obs"]):
-                            true_next_raw[i] = info["final_obs"][i]
-                    if config.normalize_obs:
-                        # SB3's VecNormalize: stats see the returned obs (reset obs for ended episodes);
-                        # the final obs is normalised with them but not added.
-                        obs_stats = running_stats_update(obs_stats, raw_next.astype(np.float64))
-                    train_rewards = rewards
-                    if config.normalize_reward:
-                        self._discounted_returns = self._discounted_returns * config.gamma + rewards
-                        return_stats = running_stats_update(return_stats, self._discounted_returns)
-                        train_rewards = (rewards / np.sqrt(return_stats.var + 1e-8)).clip(-config.clip_reward,
-                                                                                         config.clip_reward)
-                        self._discounted_returns[done] = 0.0
+    def _rollout_buffers(self) -> dict[str, np.ndarray]:
+        T, N = self.config.n_steps, self.config.n_envs
+        action_shape = (N, self.action_dim) if self.continuous else (N,)
+        return {
+            "obs": np.zeros((T, N, *self.obs_shape), np.float32),
+            "next_obs": np.zeros((T, N, *self.obs_shape), np.float32),
+            "actions": np.zeros((T, *action_shape), np.float32 if self.continuous else np.int32),
+            "log_probs": np.zeros((T, N), np.float32),
+            "rewards": np.zeros((T, N), np.float32),
+            "terminated": np.zeros((T, N), bool),
+            "truncated": np.zeros((T, N), bool),
+        }
 
-                    buf_obs[t] = obs
-                    buf_actions[t] = actions
-                    buf_log_probs[t] = np.asarray(log_probs)
-                    buf_rewards[t] = train_rewards
-                    buf_terminated[t] = terminated
-                    buf_truncated[t] = truncated
-                    next_obs = to_policy_obs(raw_next)
-                    buf_next_obs[t] = to_policy_obs(true_next_raw) if done.any() else next_obs
-                    obs = next_obs
+    def _policy_obs(self, loop: PPOLoop, raw: np.ndarray) -> np.ndarray:
+        if not self.config.normalize_obs:
+            return raw
+        return normalize(loop.obs_stats, raw, self.config.clip_obs).astype(np.float32)
 
-                    self._episode_returns += rewards
-                    self._episode_lengths += 1
-                    for i in np.flatnonzero(done):
-                        row = {
-                            "step": self.num_timesteps, "episode": len(self.metrics) + 1,
-                            "episode_return": float(self._episode_returns[i]),
-                            "episode_length": int(self._episode_lengths[i]),
-                            "loss": last_metrics.get("loss", float("nan")),
-                            "exploration": last_metrics.get("entropy", float("nan")),
-                            "time": round(time.perf_counter() - started, 3),
-                        }
-                        self.metrics.append(row)
-                        if writer is not None:
-                            writer.add_scalar("rollout/episode_return", row["episode_return"], self.num_timesteps)
-                            writer.add_scalar("rollout/episode_length", row["episode_length"], self.num_timesteps)
-                    self._episode_returns[done] = 0.0
-                    self._episode_lengths[done] = 0
-                self._raw_obs = raw_next
+    def _collect_rollout(self, loop: PPOLoop, buffers: dict[str, np.ndarray], writer: Any, started: float) -> Rollout:
+        """``n_steps`` steps of the ``n_envs`` envs with the behaviour policy, into ``buffers``."""
+        config = self.config
+        obs = self._policy_obs(loop, self._raw_obs)
+        for t in range(config.n_steps):
+            loop.key, actions, log_probs = self._behaviour(self.state.params, obs, loop.key)
+            actions = np.asarray(actions)
+            raw_next, rewards, terminated, truncated, info = self._envs.step(self._env_actions(actions))
+            raw_next = np.asarray(raw_next, np.float32)
+            rewards = np.asarray(rewards, np.float64)
+            done = terminated | truncated
+            self.num_timesteps += config.n_envs
+            true_next_raw = raw_next.copy()  # successor of obs: the final obs where an episode ended
+            if done.any():
+                for i in np.flatnonzero(info["_final_obs"]):
+                    true_next_raw[i] = info["final_obs"][i]
+            if config.normalize_obs:
+                # SB3's VecNormalize: stats see the returned obs (reset obs for ended episodes);
+                # the final obs is normalised with them but not added.
+                loop.obs_stats = running_stats_update(loop.obs_stats, raw_next.astype(np.float64))
+            buffers["rewards"][t] = self._training_rewards(loop, rewards, done)
+            buffers["obs"][t] = obs
+            buffers["actions"][t] = actions
+            buffers["log_probs"][t] = np.asarray(log_probs)
+            buffers["terminated"][t] = terminated
+            buffers["truncated"][t] = truncated
+            next_obs = self._policy_obs(loop, raw_next)
+            buffers["next_obs"][t] = self._policy_obs(loop, true_next_raw) if done.any() else next_obs
+            obs = next_obs
+            self._log_episodes(loop, rewards, done, writer, started)
+        self._raw_obs = raw_next
+        return Rollout(**buffers)
 
-                progress_remaining = 1.0 - (self.num_timesteps - start_step) / total_timesteps
-                lr = schedule(config.learning_rate, config.lr_schedule, progress_remaining)
-                clip = schedule(config.clip_range, config.clip_schedule, progress_remaining)
-                stats = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), (obs_stats, return_stats))
-                rollout = Rollout(obs=buf_obs, actions=buf_actions, log_probs=buf_log_probs, rewards=buf_rewards,
-                                  terminated=buf_terminated, truncated=buf_truncated, next_obs=buf_next_obs)
-                self.last_rollout = rollout  # numpy buffers, overwritten by the next rollout; for inspection
-                state = self.state.replace(obs_stats=stats[0], return_stats=stats[1])
-                self.state, metrics = self._update(state, rollout, jnp.float32(lr), jnp.float32(max(clip, 1e-8)))
-                last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
-                if writer is not None:
-                    for k, v in last_metrics.items():
-                        writer.add_scalar(f"train/{k}", v, self.num_timesteps)
-                    writer.add_scalar("train/learning_rate", lr, self.num_timesteps)
-                    writer.add_scalar("train/clip_range", clip, self.num_timesteps)
-                if bar is not None:
-                    bar.update(min(self.num_timesteps - start_step, total_timesteps) - bar.n)
-                    if self.metrics:
-                        bar.set_postfix(ret=f"{self.metrics[-1]['episode_return']:.1f}", refresh=False)
-                if log_dir is not None and next_checkpoint is not None and self.num_timesteps >= next_checkpoint:
-                    self.save(log_dir)
-                    while next_checkpoint <= self.num_timesteps:
-                        next_checkpoint += checkpoint_every
-        finally:
-            if bar is not None:
-                bar.close()
+    def _training_rewards(self, loop: PPOLoop, rewards: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """The rewards PPO learns from: scaled by the running std of the discounted return, as
+        SB3's VecNormalize, when ``normalize_reward``."""
+        config = self.config
+        if not config.normalize_reward:
+            return rewards
+        self._discounted_returns = self._discounted_returns * config.gamma + rewards
+        loop.return_stats = running_stats_update(loop.return_stats, self._discounted_returns)
+        scaled = (rewards / np.sqrt(loop.return_stats.var + 1e-8)).clip(-config.clip_reward, config.clip_reward)
+        self._discounted_returns[done] = 0.0
+        return scaled
+
+    def _log_episodes(self, loop: PPOLoop, rewards: np.ndarray, done: np.ndarray, writer: Any, started: float) -> None:
+        self._episode_returns += rewards
+        self._episode_lengths += 1
+        for i in np.flatnonzero(done):
+            row = {
+                "step": self.num_timesteps, "episode": len(self.metrics) + 1,
+                "episode_return": float(self._episode_returns[i]),
+                "episode_length": int(self._episode_lengths[i]),
+                "loss": loop.last_metrics.get("loss", float("nan")),
+                "exploration": loop.last_metrics.get("entropy", float("nan")),
+                "time": round(time.perf_counter() - started, 3),
+            }
+            self.metrics.append(row)
             if writer is not None:
-                writer.close()
-        self.last_train_metrics = last_metrics
-        jax.block_until_ready(self.state)
-        return self
+                writer.add_scalar("rollout/episode_return", row["episode_return"], self.num_timesteps)
+                writer.add_scalar("rollout/episode_length", row["episode_length"], self.num_timesteps)
+        self._episode_returns[done] = 0.0
+        self._episode_lengths[done] = 0
+
+    def _update_on(self, loop: PPOLoop, rollout: Rollout, writer: Any) -> None:
+        """One PPO update on the rollout, at the schedules' values for the steps collected so far."""
+        config = self.config
+        progress_remaining = 1.0 - (self.num_timesteps - loop.start_step) / loop.total_timesteps
+        lr = schedule(config.learning_rate, config.lr_schedule, progress_remaining)
+        clip = schedule(config.clip_range, config.clip_schedule, progress_remaining)
+        stats = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), (loop.obs_stats, loop.return_stats))
+        self.last_rollout = rollout  # numpy buffers, overwritten by the next rollout; for inspection
+        state = self.state.replace(obs_stats=stats[0], return_stats=stats[1])
+        self.state, metrics = self._update(state, rollout, jnp.float32(lr), jnp.float32(max(clip, 1e-8)))
+        loop.last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+        if writer is not None:
+            for k, v in loop.last_metrics.items():
+                writer.add_scalar(f"train/{k}", v, self.num_timesteps)
+            writer.add_scalar("train/learning_rate", lr, self.num_timesteps)
+            writer.add_scalar("train/clip_range", clip, self.num_timesteps)
+
+    # -- checkpoints ---------------------------------------------------------------------------
+
+    def _loop_checkpoint(self, loop: PPOLoop) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        from robustdrl.checkpoint import env_snapshot, prefixed, pytree_arrays
+
+        arrays = {
+            **prefixed(pytree_arrays({"obs_stats": loop.obs_stats, "return_stats": loop.return_stats}), "loop"),
+            "loop/key": np.asarray(jax.device_get(loop.key)), "loop/raw_obs": self._raw_obs,
+            "loop/episode_returns": self._episode_returns, "loop/episode_lengths": self._episode_lengths,
+            "loop/discounted_returns": self._discounted_returns,
+        }
+        envs = []
+        for i, env in enumerate(self._envs.envs):
+            env_arrays, env_meta = env_snapshot(env)
+            arrays.update(prefixed(env_arrays, f"env/{i}"))
+            envs.append(env_meta)
+        meta = {"loop": {"start_step": loop.start_step, "total_timesteps": loop.total_timesteps,
+                         "last_metrics": loop.last_metrics, "elapsed": loop.elapsed}, "envs": envs}
+        return arrays, meta
+
+    def _restore_loop(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> PPOLoop:
+        from robustdrl.checkpoint import CheckpointError, restore_env, subtree
+
+        self._envs = self._make_vector_env()
+        self._envs.reset(seed=self.seed)  # every wrapper and sub-env initialised, then overwritten
+        if len(meta["envs"]) != len(self._envs.envs):
+            raise CheckpointError(f"checkpoint holds {len(meta['envs'])} envs, this config {len(self._envs.envs)}")
+        for i, (env, env_meta) in enumerate(zip(self._envs.envs, meta["envs"], strict=True)):
+            restore_env(env, subtree(arrays, f"env/{i}"), env_meta)
+        self._raw_obs = np.array(arrays["loop/raw_obs"])
+        self._episode_returns = np.array(arrays["loop/episode_returns"])
+        self._episode_lengths = np.array(arrays["loop/episode_lengths"])
+        self._discounted_returns = np.array(arrays["loop/discounted_returns"])
+        self._reset_pending = False
+        stats = subtree(arrays, "loop")
+        obs_stats = RunningStats(**{k: np.array(stats[f"obs_stats/{k}"]) for k in ("mean", "var", "count")})
+        return_stats = RunningStats(**{k: np.array(stats[f"return_stats/{k}"]) for k in ("mean", "var", "count")})
+        loop = meta["loop"]
+        return PPOLoop(int(loop["start_step"]), int(loop["total_timesteps"]), jnp.asarray(arrays["loop/key"]),
+                       obs_stats, return_stats, dict(loop["last_metrics"]), float(loop["elapsed"]))
 
     def close(self) -> None:
         """Close the training envs (they are kept between ``learn`` calls to continue episodes)."""

@@ -35,6 +35,7 @@ Format (see ``experiments/cartpole.yaml`` for a full example)::
       penalize: [both]                 # keeps only these modes
       values: "0.5:2.0:8"
       episodes: 10
+    checkpoint_every: 10000            # optional: env steps between a host cell's checkpoints
     tiers:                             # optional, used by --tier NAME: named versions of the study
       cpu:                             #   with the keys of quick: plus
         description: why it departs    #   how it departs from the full study (shown in reports)
@@ -60,7 +61,9 @@ from typing import Any
 
 from robustdrl.errors import InvalidInputError
 
-TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers")
+TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers",
+            "checkpoint_every")
+DEFAULT_CHECKPOINT_EVERY = 10_000
 ALGO_KEYS = ("algo", "config", "label", "alpha", "penalize", "steps", "seeds", "overrides")
 EVALUATION_KEYS = ("param", "values", "episodes", "seed")
 QUICK_KEYS = ("seeds", "steps", "alpha", "penalize", "values", "episodes")
@@ -144,6 +147,8 @@ class Experiment:
     quick: bool = False
     tier: str | None = None  # a named tier of the file (``quick`` for --quick), None for the full study
     tier_description: str = ""
+    # Env steps between a host cell's checkpoints; not part of the normal form (it decides no number).
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
 
     def cells(self) -> list[Cell]:
         """envs × algos × α × penalize × seeds, in that nesting order (the order of every table)."""
@@ -348,6 +353,7 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
     check.unique(envs, "envs")
     seeds = check.seeds(top["seeds"], "seeds")
     steps = check.integer(top["steps"], "steps", 1) if "steps" in top else None
+    checkpoint_every = check.integer(top.get("checkpoint_every", DEFAULT_CHECKPOINT_EVERY), "checkpoint_every", 1)
 
     ev = check.mapping(top["evaluation"], "evaluation", EVALUATION_KEYS, required=("param", "values"))
     param = check.string(ev["param"], "evaluation.param")
@@ -427,7 +433,7 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
         episodes = reduction.get("episodes") or episodes
     evaluation = EvaluationSpec(param, values, episodes, eval_seed)
     experiment = Experiment(name, description, tuple(envs), tuple(algos), evaluation, source, tier == "quick",
-                            tier, reduction.get("description", ""))
+                            tier, reduction.get("description", ""), checkpoint_every)
     ids = [c.cell_id for c in experiment.cells()]
     if len(set(ids)) != len(ids):
         check.fail("quick" if tier == "quick" else f"tiers.{tier}",

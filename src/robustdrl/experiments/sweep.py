@@ -33,7 +33,7 @@ from typing import Any
 
 from robustdrl.errors import InvalidInputError
 from robustdrl.experiments.spec import Cell, Experiment, load_experiment
-from robustdrl.experiments.worker import EVALUATION_FILE, STAGING_PREFIX, is_complete
+from robustdrl.experiments.worker import EVALUATION_FILE, PARTIAL_PREFIX, STAGING_PREFIX, is_complete
 
 BACKENDS = ("local", "ray")
 EXPERIMENT_FILE = "experiment.json"
@@ -73,7 +73,7 @@ def uses_fast_path(cell: Cell) -> bool:
     return cell.algo in AUTO_FAST_ALGOS and is_native(cell.env)
 
 
-def build_units(cells: list[Cell]) -> list[dict[str, Any]]:
+def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[dict[str, Any]]:
     """Deterministic work units, in the cells' order: fast-path cells grouped over seeds by
     (env, algo, config, label, steps, overrides, α, penalize); every other cell alone.
 
@@ -91,7 +91,7 @@ def build_units(cells: list[Cell]) -> list[dict[str, Any]]:
                 units.append(groups[key])
             groups[key]["cells"].append(cell.to_json())
         else:
-            units.append({"kind": "host", "cells": [cell.to_json()]})
+            units.append({"kind": "host", "cells": [cell.to_json()], "checkpoint_every": checkpoint_every})
     return units
 
 
@@ -280,10 +280,25 @@ def _prepare_out(experiment: Experiment, out: Path) -> None:
         runs.atomic_write_json(target, spec)
 
 
+def _unit_order(unit: dict[str, Any]) -> int:
+    return min(c["seed"] for c in unit["cells"])
+
+
+def pending_cells(experiment: Experiment, out: str | Path) -> list[Cell]:
+    """The cells of ``experiment`` not finished in ``out``, in the order the sweep runs them
+    (seed-major: a sweep stopped part-way has whole seeds of every variant)."""
+    cells_dir = Path(out) / "cells"
+    todo = [c for c in experiment.cells() if not is_complete(cells_dir / c.cell_id)]
+    return sorted(todo, key=lambda c: c.seed)
+
+
 def _discard_incomplete(experiment: Experiment, cells_dir: Path) -> None:
-    """Staging folders and cells without a valid marker come from a killed or failed run: rerun them."""
+    """Staging folders and cells without a valid marker come from a killed or failed run: rerun them.
+    Checkpoints of unfinished cells (``.partial-*``) stay: the rerun resumes them."""
     cells_dir.mkdir(parents=True, exist_ok=True)
     for path in cells_dir.iterdir():
+        if path.name.startswith(PARTIAL_PREFIX):
+            continue
         if path.name.startswith(STAGING_PREFIX) or (path.is_dir() and not is_complete(path)):
             shutil.rmtree(path, ignore_errors=True)
 
@@ -348,11 +363,11 @@ def run_sweep(
         _discard_incomplete(experiment, cells_dir)
         cells = experiment.cells()
         finished = {c.cell_id for c in cells if is_complete(cells_dir / c.cell_id)}
-        units = [u for u in build_units(cells) if any(c["cell_id"] not in finished for c in u["cells"])]
+        units = [u for u in build_units(cells, experiment.checkpoint_every) if any(c["cell_id"] not in finished for c in u["cells"])]
         # Seed-major order (stable): a sweep stopped part-way has whole seeds of every variant
         # rather than every seed of the first variants. Units are independent, so the order
         # changes no cell's numbers.
-        units.sort(key=lambda u: min(c["seed"] for c in u["cells"]))
+        units.sort(key=_unit_order)
         todo = sum(1 for u in units for c in u["cells"] if c["cell_id"] not in finished)
         summary = SweepSummary(out, len(cells), len(finished), 0)
 
@@ -395,4 +410,4 @@ def run_sweep(
     return summary
 
 
-__all__ = ["BACKENDS", "SweepSummary", "build_units", "rebuild_results", "run_local", "run_ray", "run_sweep"]
+__all__ = ["BACKENDS", "SweepSummary", "build_units", "pending_cells", "rebuild_results", "run_local", "run_ray", "run_sweep"]

@@ -7,7 +7,9 @@ so a cell's rows do not depend on the backend.
 
 Units arrive as plain JSON-able dicts in memory; results go back as files. Each cell folder is
 written under a hidden staging name, its completion marker last, then renamed into place: a cell
-folder either is complete or does not exist, whenever the process dies.
+folder either is complete or does not exist, whenever the process dies. A host cell trains in
+``.partial-<cell_id>/`` with a checkpoint every ``checkpoint_every`` steps (the experiment's), which a rerun
+of the sweep resumes (exactly: the cell's numbers are those of an uninterrupted run).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ EVALUATION_FILE = "evaluation.csv"
 CELL_FILE = "cell.json"
 ERROR_FILE = "error.txt"
 STAGING_PREFIX = ".staging-"
+PARTIAL_PREFIX = ".partial-"
 
 # docs/design.md §5: one single-threaded XLA process per core is twice the throughput of one process
 # using both cores. Set in every worker (before jax creates its backend) on every backend, so that
@@ -66,7 +69,8 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, seconds: float) -> None:
+def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, seconds: float,
+               resumed_from: int = 0) -> None:
     """Stage the run folder + evaluation rows + marker, then rename the folder into place."""
     from robustdrl import runs
 
@@ -76,7 +80,9 @@ def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, se
         agent.save(staging)
         runs.atomic_write_text(staging / EVALUATION_FILE, table.to_csv(index=False))
         runs.atomic_write_json(staging / CELL_FILE, cell)
+        # seconds: this process's time on the cell; resumed_from: the env step its checkpoint held.
         runs.atomic_write_json(staging / MARKER, {"rows": len(table), "seconds": round(seconds, 3),
+                                                   "resumed_from": resumed_from,
                                                    "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
         if final.exists():  # an incomplete folder (an earlier error.txt): replaced
             shutil.rmtree(final)
@@ -96,17 +102,45 @@ def write_error(cells_dir: Path, cell_id: str, text: str) -> None:
     runs.atomic_write_text(folder / ERROR_FILE, text)
 
 
-def _host_cell(cell: dict[str, Any]):
+def partial_folder(cells_dir: Path, cell_id: str) -> Path:
+    """Where a host cell trains and keeps its checkpoint until it is complete."""
+    return cells_dir / f"{PARTIAL_PREFIX}{cell_id}"
+
+
+def _cell_agent(cell: dict[str, Any], checkpoint: Path):
+    """The cell's agent: resumed from its checkpoint if one exists (checked to be this cell's run),
+    otherwise fresh. A corrupted checkpoint raises: the cell fails, it is not restarted from zero."""
     from robustdrl.agents.base import agent_class
-    from robustdrl.evaluation import evaluate_robustness
+    from robustdrl.checkpoint import CheckpointError, read_checkpoint
 
     cls = agent_class(cell["algo"])
     agent = cls(cell["env"], alpha=cell["alpha"], penalize=cell["penalize"], seed=cell["seed"],
                 config=cell["config"], **cell["overrides"])
-    agent.learn(cell["steps"])
+    if not checkpoint.exists():
+        return agent
+    _, meta = read_checkpoint(checkpoint)
+    run, wanted = meta.get("run", {}), agent.describe()
+    for key in ("algo", "env_id", "alpha", "penalize", "seed", "config"):
+        if run.get(key) != wanted.get(key):
+            raise CheckpointError(f"checkpoint {checkpoint} is not of this cell ({key} {run.get(key)!r}); "
+                                  "delete it to train the cell from step 0")
+    resumed = cls.from_checkpoint(checkpoint)
+    resumed.config_name = agent.config_name
+    return resumed
+
+
+def _host_cell(cell: dict[str, Any], cells_dir: Path, checkpoint_every: int | None):
+    from robustdrl.checkpoint import CHECKPOINT_FILE
+    from robustdrl.evaluation import evaluate_robustness
+
+    partial = partial_folder(cells_dir, cell["cell_id"])
+    agent = _cell_agent(cell, partial / CHECKPOINT_FILE)
+    resumed_from = agent.num_timesteps
+    partial.mkdir(exist_ok=True)
+    agent.learn(cell["steps"], log_dir=partial, checkpoint_every=checkpoint_every)
     ev = cell["evaluation"]
     table = evaluate_robustness(agent, cell["env"], ev["param"], list(ev["values"]), episodes=ev["episodes"], seed=ev["seed"])
-    return agent, table
+    return agent, table, resumed_from
 
 
 def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
@@ -142,9 +176,10 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
                 statuses.append({"cell_id": cell["cell_id"], "ok": True, "seconds": seconds})
         else:
             (cell,) = cells
-            agent, table = _host_cell(cell)
+            agent, table, resumed_from = _host_cell(cell, cells_path, unit.get("checkpoint_every"))
             seconds = time.perf_counter() - started
-            write_cell(cells_path, cell, agent, table, seconds)
+            write_cell(cells_path, cell, agent, table, seconds, resumed_from)
+            shutil.rmtree(partial_folder(cells_path, cell["cell_id"]), ignore_errors=True)
             statuses.append({"cell_id": cell["cell_id"], "ok": True, "seconds": seconds})
     except Exception as exc:  # recorded, the sweep goes on
         text = traceback.format_exc()

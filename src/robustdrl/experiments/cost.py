@@ -1,0 +1,83 @@
+"""What a sweep will cost before it starts: per-step costs measured on a reference CPU, projected
+over the cells still to run and scheduled on the workers as the sweep schedules them.
+
+The costs (``data/step_costs.json``) are seconds per env step for training (behaviour action, env
+step and the update, one single-threaded worker per core, both cores busy) and per evaluation env
+step, per (env family, algorithm, config), measured by ``bench/step_costs.py`` or from finished
+sweep cells. Other CPUs differ: the projection is a guide, said as such.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any
+
+from robustdrl.experiments.spec import Cell
+
+COSTS_FILE = "step_costs.json"
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Projected wall time of the cells to run, on ``workers`` workers."""
+
+    seconds: float
+    cells: int
+    workers: int
+    unknown: tuple[str, ...]  # cell ids with no measured cost (left out of ``seconds``)
+    machine: str
+
+    def describe(self) -> str:
+        if not self.cells:
+            return "nothing to run: every cell is finished"
+        text = f"projected wall time {format_duration(self.seconds)} for {self.cells} cells on {self.workers} workers"
+        if self.unknown:
+            text += f" (plus {len(self.unknown)} cells with no measured cost)"
+        return text + f"; per-step costs measured on {self.machine}, other CPUs differ"
+
+
+def format_duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def load_costs() -> dict[str, Any]:
+    return json.loads((resources.files("robustdrl.experiments") / "data" / COSTS_FILE).read_text())
+
+
+def cost_key(cell: Cell) -> str:
+    return f"{cell.env.split('-')[0]}/{cell.algo}/{cell.config}"
+
+
+def cell_seconds(cell: Cell, costs: dict[str, Any]) -> float | None:
+    """Training steps × the training cost + the evaluation grid's env steps (each episode at the
+    env's step limit, an upper bound) × the evaluation cost; None when the cost was never measured."""
+    entry = costs["costs"].get(cost_key(cell))
+    if entry is None:
+        return None
+    episodes = len(cell.evaluation.values) * cell.evaluation.episodes
+    return cell.steps * entry["train_step_s"] + episodes * entry["episode_steps"] * entry["eval_step_s"]
+
+
+def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None) -> Projection:
+    """List-schedule the cells, in the order given, on ``workers`` workers (each takes the next cell
+    when it is free, as the process pool does) and return when the last one ends."""
+    costs = costs if costs is not None else load_costs()
+    free_at = [0.0] * max(workers, 1)
+    unknown = []
+    for cell in cells:
+        seconds = cell_seconds(cell, costs)
+        if seconds is None:
+            unknown.append(cell.cell_id)
+            continue
+        heapq.heappush(free_at, heapq.heappop(free_at) + seconds)
+    return Projection(max(free_at), len(cells), workers, tuple(unknown), costs.get("machine", "an unnamed CPU"))
+
+
+__all__ = ["Projection", "cell_seconds", "format_duration", "load_costs", "project"]

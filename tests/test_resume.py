@@ -1,0 +1,259 @@
+"""Exact resume: a run interrupted after a checkpoint and resumed ends bit for bit where the
+uninterrupted run ends (weights, optimiser, metrics rows), on every host loop and from the CLI and
+a sweep; a corrupted checkpoint is refused, never silently replaced by a fresh start."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robustdrl.agents.base import agent_class
+from robustdrl.checkpoint import (
+    CHECKPOINT_FILE,
+    CheckpointError,
+    env_snapshot,
+    read_checkpoint,
+    restore_env,
+    write_checkpoint,
+)
+from robustdrl.cli import run
+from robustdrl.envs import make_env
+from robustdrl.runs import flatten_pytree
+
+# (algo, env, config, alpha, steps, checkpoint_every, overrides): small but past learning_starts,
+# with several training phases before and after the interruption.
+CASES = {
+    "qrdqn": ("qrdqn", "CartPole-v1", "cartpole", 1.0, 1200, 300, {"learning_starts": 200}),
+    "tqc": ("tqc", "Pendulum-v1", "tqc-default", 2.0, 360, 120,
+            {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}),
+    "sac": ("sac", "Pendulum-v1", "sac-default", 0.0, 360, 120,
+            {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}),
+    "ppo": ("ppo", "CartPole-v1", "ppo-cartpole", 0.0, 1536, 512, {"n_steps": 64}),
+    "tqc-hopper": ("tqc", "Hopper-v5", "tqc-default", 1.0, 240, 80,
+                   {"learning_starts": 60, "batch_size": 16, "actor_hidden": [16, 16], "critic_hidden": [16, 16]}),
+}
+
+
+class Interrupted(Exception):
+    pass
+
+
+def build(case: str):
+    algo, env, config, alpha, _, _, overrides = CASES[case]
+    kwargs = {"alpha": alpha} if agent_class(algo).uses_risk else {}
+    return agent_class(algo)(env, seed=5, config=config, **kwargs, **overrides)
+
+
+def same_run(a, b) -> None:
+    """Identical state leaves and metrics rows (the wall-clock column aside)."""
+    left, right = flatten_pytree(a.state), flatten_pytree(b.state)
+    assert left.keys() == right.keys()
+    for name in left:
+        np.testing.assert_array_equal(left[name], right[name], err_msg=name)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "time"} for r in rows]  # noqa: E731
+    assert json.dumps(strip(a.metrics)) == json.dumps(strip(b.metrics))
+    assert a.num_timesteps == b.num_timesteps
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_interrupted_run_resumes_exactly(case, tmp_path, monkeypatch):
+    steps, every = CASES[case][4], CASES[case][5]
+    reference = build(case).learn(steps)
+
+    cls = type(reference)
+    original = cls.save_checkpoint
+    written = []
+
+    def save_then_die(self, path, loop):
+        original(self, path, loop)
+        written.append(self.num_timesteps)
+        if len(written) == 2:  # killed right after its second checkpoint
+            raise Interrupted
+
+    monkeypatch.setattr(cls, "save_checkpoint", save_then_die)
+    with pytest.raises(Interrupted):
+        build(case).learn(steps, log_dir=tmp_path, checkpoint_every=every)
+    monkeypatch.setattr(cls, "save_checkpoint", original)
+
+    resumed = cls.from_checkpoint(tmp_path / CHECKPOINT_FILE)
+    assert 0 < resumed.num_timesteps < steps
+    assert resumed.num_timesteps == written[-1]
+    resumed.learn(steps)
+    same_run(reference, resumed)
+    with pytest.raises(ValueError, match="resumes a learn"):
+        cls.from_checkpoint(tmp_path / CHECKPOINT_FILE).learn(steps + 1)
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5", "CartPole-v1"])
+def test_env_state_round_trips_through_a_checkpoint(env_id, tmp_path):
+    params = {"mass_scale": 1.5} if env_id.endswith("v5") else {}
+    source, target = make_env(env_id, **params), make_env(env_id, **params)
+    source.reset(seed=1)
+    target.reset(seed=123)
+    source.action_space.seed(0)
+    actions = [source.action_space.sample() for _ in range(300)]
+    for action in actions[:50]:
+        source.step(action)
+    arrays, meta = env_snapshot(source)
+    write_checkpoint(tmp_path / "env.safetensors", {f"env/{k}": v for k, v in arrays.items()}, {"env": meta})
+    stored, document = read_checkpoint(tmp_path / "env.safetensors")
+    restore_env(target, {k[4:]: v for k, v in stored.items()}, document["env"])
+    for action in actions[50:]:
+        a, b = source.step(action), target.step(action)
+        np.testing.assert_array_equal(a[0], b[0])
+        assert a[1:4] == b[1:4]
+        if a[2] or a[3]:  # the next reset draws from the restored np_random
+            np.testing.assert_array_equal(source.reset()[0], target.reset()[0])
+
+
+def test_checkpoint_refuses_truncated_and_altered_files(tmp_path):
+    path = tmp_path / CHECKPOINT_FILE
+    write_checkpoint(path, {"a": np.arange(100, dtype=np.float32)}, {"note": "x"})
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) - 40])
+    with pytest.raises(CheckpointError, match="truncated or corrupted"):
+        read_checkpoint(path)
+    altered = bytearray(data)
+    altered[-5] ^= 0xFF
+    path.write_bytes(bytes(altered))
+    with pytest.raises(CheckpointError, match="SHA-256"):
+        read_checkpoint(path)
+
+
+# ----------------------------------------------------------------------------------------------
+# The command line: SIGKILL, then --resume
+# ----------------------------------------------------------------------------------------------
+
+TRAIN = ["train", "--algo", "sac", "--env", "Pendulum-v1", "--config", "sac-default", "--steps", "600",
+         "--seed", "2", "--backend", "gymnasium", "--no-progress", "--set", "learning_starts=100",
+         "--set", "batch_size=32", "--set", "actor_hidden=[32,32]", "--set", "critic_hidden=[32,32]"]
+
+
+def metrics_rows(folder: Path) -> list[dict[str, str]]:
+    with open(folder / "metrics.csv") as handle:
+        return [{k: v for k, v in row.items() if k != "time"} for row in csv.DictReader(handle)]
+
+
+def test_cli_run_killed_by_sigkill_resumes_exactly(tmp_path):
+    assert run([*TRAIN, "--out", str(tmp_path / "reference")]) == 0
+    out = tmp_path / "run"
+    partial = tmp_path / ".run.partial"
+    command = [sys.executable, "-c", "from robustdrl.cli import main; main()", *TRAIN, "--out", str(out),
+               "--checkpoint-every", "100"]
+    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while not (partial / CHECKPOINT_FILE).exists() and child.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.kill(child.pid, signal.SIGKILL)
+    finally:
+        child.wait()
+    assert (partial / CHECKPOINT_FILE).exists() and not out.exists()
+    _, meta = read_checkpoint(partial / CHECKPOINT_FILE)
+    assert 0 < meta["run"]["num_timesteps"] < 600
+
+    # Without --resume the checkpoint is not thrown away, and another run's arguments are refused.
+    assert run([*TRAIN, "--out", str(out), "--checkpoint-every", "100"]) == 2
+    assert run([*TRAIN[:-8], "--seed", "3", *TRAIN[-8:], "--out", str(out), "--resume"]) == 2
+    assert run([*TRAIN, "--out", str(out), "--checkpoint-every", "100", "--resume"]) == 0
+    assert not partial.exists() and not (out / CHECKPOINT_FILE).exists()
+
+    from safetensors.numpy import load_file
+
+    left, right = load_file(tmp_path / "reference" / "model.safetensors"), load_file(out / "model.safetensors")
+    assert left.keys() == right.keys()
+    for name in left:
+        np.testing.assert_array_equal(left[name], right[name], err_msg=name)
+    assert metrics_rows(tmp_path / "reference") == metrics_rows(out)
+
+
+def test_cli_refuses_a_corrupted_checkpoint_and_keeps_it(tmp_path, capsys):
+    out, partial = tmp_path / "run", tmp_path / ".run.partial"
+    partial.mkdir()
+    (partial / CHECKPOINT_FILE).write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not a header")
+    assert run([*TRAIN, "--out", str(out), "--resume"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "corrupted" in lines[0]
+    assert (partial / CHECKPOINT_FILE).exists() and not out.exists()
+
+
+def test_cli_refuses_checkpoints_on_the_fast_path(tmp_path):
+    assert run(["train", "--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "1000", "--backend", "jax",
+                "--checkpoint-every", "100", "--out", str(tmp_path / "r")]) == 2
+    assert not any(tmp_path.iterdir())
+
+
+# ----------------------------------------------------------------------------------------------
+# Sweeps: a cell killed mid-run resumes from its checkpoint
+# ----------------------------------------------------------------------------------------------
+
+EXPERIMENT = """
+name: resume
+envs: [Pendulum-v1]
+seeds: [0]
+steps: 900
+checkpoint_every: 150
+evaluation: {param: mass, values: [1.0, 1.5], episodes: 2}
+algos:
+  - algo: sac
+    config: sac-default
+    overrides: {learning_starts: 100, batch_size: 32, actor_hidden: [32, 32], critic_hidden: [32, 32]}
+"""
+
+
+def test_sweep_cell_killed_mid_run_resumes_from_its_checkpoint(tmp_path):
+    from robustdrl.experiments import run_sweep
+
+    spec = tmp_path / "resume.yaml"
+    spec.write_text(EXPERIMENT)
+    reference = run_sweep(spec, tmp_path / "reference", workers=1, progress=False)
+    assert reference.ok
+
+    out = tmp_path / "sweep"
+    code = f"from robustdrl.experiments import run_sweep; run_sweep({str(spec)!r}, {str(out)!r}, workers=1, progress=False)"
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while not list(out.glob(f"cells/.partial-*/{CHECKPOINT_FILE}")) and child.poll() is None \
+                and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.2)  # maybe a later checkpoint: any is fine
+        os.kill(child.pid, signal.SIGKILL)  # the worker dies with its driver (PR_SET_PDEATHSIG)
+    finally:
+        child.wait()
+    (checkpoint,) = out.glob(f"cells/.partial-*/{CHECKPOINT_FILE}")
+    saved_at = read_checkpoint(checkpoint)[1]["run"]["num_timesteps"]
+    assert 0 < saved_at < 900
+
+    summary = run_sweep(spec, out, workers=1, progress=False)
+    assert summary.ok and summary.completed == 1
+    (cell,) = [p for p in (out / "cells").iterdir() if not p.name.startswith(".")]
+    marker = json.loads((cell / "complete.json").read_text())
+    assert marker["resumed_from"] >= saved_at > 0  # not from zero
+    assert not list((out / "cells").glob(".partial-*"))
+    assert (out / "results.csv").read_text() == (tmp_path / "reference" / "results.csv").read_text()
+    assert metrics_rows(cell) == metrics_rows(tmp_path / "reference" / "cells" / cell.name)
+
+
+def test_sweep_cell_with_a_corrupted_checkpoint_fails_rather_than_restarting(tmp_path):
+    from robustdrl.experiments import load_experiment, run_sweep
+
+    spec = tmp_path / "resume.yaml"
+    spec.write_text(EXPERIMENT)
+    (cell,) = load_experiment(spec).cells()
+    partial = tmp_path / "sweep" / "cells" / f".partial-{cell.cell_id}"
+    partial.mkdir(parents=True)
+    (partial / CHECKPOINT_FILE).write_bytes(b"garbage")
+    summary = run_sweep(spec, tmp_path / "sweep", workers=1, progress=False)
+    assert not summary.ok
+    assert "corrupted" in summary.failures[cell.cell_id]
+    assert (partial / CHECKPOINT_FILE).read_bytes() == b"garbage"

@@ -1,0 +1,111 @@
+"""Experiment tiers (a file's ``tiers:`` section) and the projected wall time of a sweep."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from robustdrl.cli import run
+from robustdrl.errors import InvalidInputError
+from robustdrl.experiments import load_experiment
+from robustdrl.experiments.cost import format_duration, project
+from robustdrl.experiments.sweep import pending_cells
+
+BASE = """
+name: tiny
+envs: [CartPole-v1]
+seeds: [0, 1, 2]
+steps: 50000
+evaluation: {param: pole_length, values: "0.5:2.0:4", episodes: 5}
+algos:
+  - algo: qrdqn
+    config: cartpole
+    alpha: [0, 1, 3]
+  - algo: ppo
+    config: ppo-cartpole
+"""
+
+
+def write(tmp_path, text):
+    path = tmp_path / "tiny.yaml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("name, alphas", [("hopper", {0.0, 2.0, 5.0}), ("walker2d", {0.0, 2.0, 5.0}),
+                                          ("halfcheetah", {0.0, 0.5, 2.0})])
+def test_shipped_cpu_tiers(name, alphas):
+    experiment = load_experiment(name, tier="cpu")
+    cells = experiment.cells()
+    assert experiment.tier == "cpu" and "150k steps" in experiment.tier_description
+    assert {c.alpha for c in cells if c.algo == "tqc"} == alphas
+    assert {(c.algo, c.config) for c in cells} == {("tqc", "tqc-default"), ("sac", "sac-default")}
+    assert all(c.steps == 150_000 for c in cells) and {c.seed for c in cells} == {0, 1, 2}
+    assert len(experiment.evaluation.values) == 16 and experiment.evaluation.episodes == 20
+    assert experiment.to_json()["tier"] == "cpu"
+    assert "tier" not in load_experiment(name).to_json()  # the full study's normal form is unchanged
+
+
+def test_tier_reduces_and_swaps_configs(tmp_path):
+    path = write(tmp_path, BASE + """
+tiers:
+  small:
+    description: fewer seeds
+    seeds: [0]
+    steps: 1000
+    alpha: [0, 3]
+    configs: {ppo: ppo-acrobot}
+    values: [1.0, 2.0]
+""")
+    experiment = load_experiment(path, tier="small")
+    assert [c.cell_id for c in experiment.cells()] == [
+        "CartPole-v1__qrdqn__cartpole__a0__both__s0", "CartPole-v1__qrdqn__cartpole__a3__both__s0",
+        "CartPole-v1__ppo__ppo-acrobot__a0__none__s0"]
+    assert experiment.evaluation.values == (1.0, 2.0) and experiment.tier_description == "fewer seeds"
+
+
+@pytest.mark.parametrize("section, message", [
+    ("tiers: {small: {steps: 0}}", "tiers.small.steps: must be an integer >= 1"),
+    ("tiers: {small: {configs: {ppo: nope}}}", "tiers.small.configs.ppo: unknown config 'nope'"),
+    ("tiers: {small: {configs: {dqn: x}}}", "tiers.small.configs.dqn: unknown key"),
+    ("tiers: {small: {bogus: 1}}", "tiers.small.bogus: unknown key"),
+    ("tiers: {quick: {steps: 5}}", "tiers.quick: tier names"),
+    ("tiers: {small: {values: [9.0]}}", "tiers.small.values[0]"),
+    ("tiers: []", "tiers: must be a non-empty mapping"),
+])
+def test_bad_tiers_are_refused_naming_the_key(tmp_path, section, message):
+    with pytest.raises(InvalidInputError, match=message.replace("[", r"\[").replace("(", r"\(")):
+        load_experiment(write(tmp_path, BASE + section + "\n"), tier="small")
+
+
+def test_unknown_tier_and_quick_with_tier(tmp_path, capsys):
+    path = write(tmp_path, BASE + "tiers: {small: {steps: 10}}\n")
+    with pytest.raises(InvalidInputError, match="no tier 'big'; allowed: small"):
+        load_experiment(path, tier="big")
+    out = tmp_path / "out"
+    assert run(["sweep", str(path), "--out", str(out), "--tier", "big", "--no-progress"]) == 2
+    assert run(["sweep", str(path), "--out", str(out), "--tier", "small", "--quick", "--no-progress"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2 and all(line.startswith("error: ") for line in lines)
+    assert not out.exists()
+
+
+def test_projection_schedules_cells_on_workers(tmp_path):
+    costs = {"machine": "test", "costs": {
+        "CartPole/qrdqn/cartpole": {"train_step_s": 1e-3, "eval_step_s": 0.0, "episode_steps": 500}}}
+    experiment = load_experiment(write(tmp_path, BASE))
+    cells = pending_cells(experiment, tmp_path / "none")
+    assert [c.seed for c in cells] == sorted(c.seed for c in cells)  # seed-major, as the sweep runs them
+    one, two = project(cells, 1, costs), project(cells, 2, costs)
+    assert one.seconds == pytest.approx(9 * 50.0)  # 9 QR-DQN cells of 50 s; PPO unmeasured
+    assert two.seconds == pytest.approx(5 * 50.0)  # 9 cells on 2 workers: the busier runs 5
+    assert len(one.unknown) == 3 and "3 cells with no measured cost" in one.describe()
+    assert format_duration(30) == "30 s" and format_duration(3000) == "50 min" and format_duration(36000) == "10.0 h"
+
+
+def test_shipped_costs_cover_the_hopper_tier():
+    experiment = load_experiment("hopper", tier="cpu")
+    projection = project([c for c in experiment.cells() if c.algo == "tqc"], 2)
+    assert not projection.unknown and projection.seconds > 0
+    assert json.loads(json.dumps(projection.describe()))  # a plain sentence

@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import numbers
+import types
+import typing
+from collections.abc import Iterable
 from typing import Any, TypeVar
 
 from robustdrl.errors import InvalidInputError
@@ -11,6 +16,9 @@ from robustdrl.errors import InvalidInputError
 C = TypeVar("C")
 
 PENALIZE_MODES = ("none", "train", "test", "both")
+# Integer fields become array sizes and loop counts inside jitted code, where JAX's default integers
+# are 32-bit: a larger value would overflow there, far from the input that caused it.
+INT_LIMIT = 2**31
 
 
 def check_alpha(alpha: Any) -> float:
@@ -29,16 +37,116 @@ def check_penalize(penalize: Any) -> str:
     return penalize
 
 
-def replace_config(config: C, overrides: dict[str, Any]) -> C:
-    """``dataclasses.replace`` with a clear error for unknown field names and list→tuple coercion."""
-    names = {f.name: f for f in dataclasses.fields(config)}
-    unknown = sorted(set(overrides) - set(names))
+# ----------------------------------------------------------------------------------------------
+# Field types: one checker for every config class and every way a value comes in
+# ----------------------------------------------------------------------------------------------
+
+
+def choice(default: str, allowed: Iterable[str]) -> Any:
+    """A ``str`` field that takes one of ``allowed`` (checked by :func:`check_fields`)."""
+    return dataclasses.field(default=default, metadata={"allowed": tuple(allowed)})
+
+
+def show(value: Any, limit: int = 60) -> str:
+    """``repr`` for messages, shortened (a 5000-digit int has no repr at all in Python >= 3.11)."""
+    try:
+        text = repr(value)
+    except ValueError:
+        text = f"an integer of about {value.bit_length() * 0.30103:.0f} digits"
+    return text if len(text) <= limit else f"{text[:limit - 3]}..."
+
+
+@functools.cache
+def _field_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _optional(hint: Any) -> tuple[Any, bool]:
+    """``X | None`` -> (X, True); anything else -> (hint, False)."""
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) == 1 and len(typing.get_args(hint)) == 2:
+            return args[0], True
+    return hint, False
+
+
+def _as_int(value: Any) -> int | None:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not -INT_LIMIT <= value < INT_LIMIT:
+        return None
+    return int(value)
+
+
+def _as_float(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) else None
+
+
+def _as_ints(value: Any) -> tuple[int, ...] | None:
+    if not isinstance(value, list | tuple):
+        return None
+    items = tuple(_as_int(v) for v in value)
+    return None if None in items else items
+
+
+_KINDS: dict[Any, tuple[Any, str]] = {
+    int: (_as_int, f"an integer (int) with |value| < 2**{INT_LIMIT.bit_length() - 1}"),
+    float: (_as_float, "a finite number (float)"),
+    bool: (lambda v: bool(v) if isinstance(v, bool) else None, "true or false (bool)"),
+    tuple[int, ...]: (_as_ints, f"a list of integers (tuple of int) with |value| < 2**{INT_LIMIT.bit_length() - 1}"),
+    str: (lambda v: v if isinstance(v, str) else None, "a string (str)"),
+}
+
+
+def check_value(name: str, value: Any, hint: Any, allowed: tuple[str, ...] | None = None) -> Any:
+    """``value`` as the declared type ``hint`` (ints are accepted for floats, lists for tuples), or
+    an :class:`InvalidInputError` naming the field, the value and what is allowed."""
+    inner, optional = _optional(hint)
+    if optional and value is None:
+        return None
+    convert, what = _KINDS[inner]
+    if allowed is not None:
+        what = f"one of {', '.join(allowed)}"
+    converted = convert(value)
+    if converted is None or (allowed is not None and converted not in allowed):
+        raise InvalidInputError(f"{name} must be {what}{' or null' if optional else ''}, got {show(value)}")
+    return converted
+
+
+def check_fields(config: Any) -> None:
+    """Check (and normalise: int -> float, list -> tuple) every field of a frozen config dataclass
+    against its type annotation. Called first in each config's ``__post_init__``, so every way a
+    config is made (``--set``, experiment overrides, ``config.json``, pretrained metadata, Python)
+    is checked by the same rules before any range check compares a value."""
+    types_ = _field_types(type(config))
+    for f in dataclasses.fields(config):
+        value = check_value(f.name, getattr(config, f.name), types_[f.name], f.metadata.get("allowed"))
+        object.__setattr__(config, f.name, value)
+
+
+def _check_names(cls: type, names: Iterable[Any]) -> None:
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(show(n) if not isinstance(n, str) else n for n in names if n not in fields)
     if unknown:
         raise InvalidInputError(
-            f"unknown {type(config).__name__} field(s) {', '.join(unknown)}; allowed: {', '.join(sorted(names))}"
+            f"unknown {cls.__name__} field(s) {', '.join(unknown)}; allowed: {', '.join(sorted(fields))}"
         )
-    coerced = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
-    return dataclasses.replace(config, **coerced)
+
+
+def build_config(cls: type[C], values: dict[str, Any]) -> C:
+    """A config from a mapping of field names (e.g. a ``config.json`` object), every value checked."""
+    _check_names(cls, values)
+    return cls(**values)
+
+
+def replace_config(config: C, overrides: dict[str, Any]) -> C:
+    """``dataclasses.replace`` with a clear error for unknown field names and ill-typed values."""
+    _check_names(type(config), overrides)
+    return dataclasses.replace(config, **overrides)
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:

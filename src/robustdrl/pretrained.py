@@ -110,7 +110,7 @@ def load_pretrained(name: str, env: Any = None):
             f"{PREFIX}{_strip(name)}: {path.name} has SHA-256 {digest[:12]}…, the index records "
             f"{entry['sha256'][:12]}… (the file is corrupted; reinstall robustdrl)"
         )
-    agent = Agent.from_description(entry["run"], env=env, source=PREFIX + _strip(name))
+    agent = Agent.from_description(entry["run"], env=env, source=f"{PREFIX}{_strip(name)} (its index entry)")
     template = agent.policy_state()
     stored = runs.load_pytree(path, _storage_template(template))
     agent.with_policy_state(jax.tree.map(lambda s, t: jnp.asarray(s, dtype=t.dtype), stored, template))

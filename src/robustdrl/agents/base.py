@@ -18,11 +18,14 @@ import numpy as np
 
 from robustdrl import runs
 from robustdrl.configs import (
+    build_config,
     check_alpha,
     check_penalize,
+    check_value,
     config_to_dict,
     replace_config,
     resolve_named_config,
+    show,
 )
 from robustdrl.errors import InvalidInputError, RunFolderError
 from robustdrl.replay import ReplayBuffer, replay_add, replay_init, transitions_from_numpy
@@ -205,29 +208,36 @@ class Agent:
         if str(path).startswith(PREFIX):
             return load_pretrained(str(path), env=env)
         info = runs.read_run_config(path)
-        agent = cls.from_description(info, env=env, source=str(path))
+        agent = cls.from_description(info, env=env, source=str(Path(path) / runs.CONFIG_FILE))
         agent.state = runs.load_pytree(Path(path) / runs.MODEL_FILE, agent.state)
         return agent
 
     @classmethod
     def from_description(cls, info: dict[str, Any], env: str | gym.Env | None = None,
                          source: str = "config.json") -> Agent:
-        """A freshly initialised agent built from a :meth:`describe` dict (weights not loaded)."""
-        path = source
+        """A freshly initialised agent built from a :meth:`describe` dict (weights not loaded).
+
+        Every value is checked (config fields against their declared types, the run's own fields
+        here); a bad one raises :class:`RunFolderError` naming ``source`` and the field."""
+        try:
+            return cls._from_checked_description(_check_description(info), env)
+        except RunFolderError:
+            raise
+        except InvalidInputError as exc:
+            raise RunFolderError(f"{source}: {exc}") from None
+
+    @classmethod
+    def _from_checked_description(cls, info: dict[str, Any], env: str | gym.Env | None) -> Agent:
         algo = info["algo"]
         agent_cls = cls if getattr(cls, "algo", None) == algo else agent_class(algo)
-        config_fields = info["config"]
-        if not isinstance(config_fields, dict):
-            raise RunFolderError(f"{path}/config.json: 'config' must be an object")
-        try:
-            config = agent_cls.config_class(**{k: tuple(v) if isinstance(v, list) else v for k, v in config_fields.items()})
-        except TypeError as exc:
-            raise RunFolderError(f"{path}/config.json: config does not match {agent_cls.config_class.__name__} ({exc})") from None
+        if not isinstance(info["config"], dict):
+            raise InvalidInputError("'config' must be an object")
+        config = build_config(agent_cls.config_class, info["config"])
         agent = agent_cls(
             env,
             alpha=info.get("alpha", 0.0),
             penalize=info.get("penalize", "both"),
-            seed=int(info.get("seed", 0)),
+            seed=info.get("seed", 0),
             config=config,
             observation_space=space_from_json(info["observation_space"]),
             action_space=space_from_json(info["action_space"]),
@@ -236,7 +246,7 @@ class Agent:
             agent.env_id = info.get("env_id")
         agent.env_params = dict(info.get("env_params") or {})
         agent.config_name = info.get("config_name", "custom")
-        agent.num_timesteps = int(info.get("num_timesteps", 0))
+        agent.num_timesteps = info.get("num_timesteps", 0)
         return agent
 
     def policy_state(self) -> dict[str, Any]:
@@ -272,6 +282,29 @@ class Agent:
         if env_id is None:
             raise InvalidInputError("evaluate needs an env id: this agent was built from an unregistered env instance")
         return evaluate_policy(self, env_id, episodes=episodes, seed=seed, env_params=self.env_params)
+
+
+# The run's own fields of a description (the config's fields are checked by its class).
+DESCRIPTION_FIELDS: dict[str, Any] = {
+    "algo": str, "seed": int, "num_timesteps": int, "env_id": str | None, "config_name": str,
+}
+
+
+def _check_description(info: Any) -> dict[str, Any]:
+    """A :meth:`Agent.describe` dict with the run's own fields type-checked."""
+    if not isinstance(info, dict):
+        raise InvalidInputError("the run description must be an object")
+    for key in ("algo", "config", "observation_space", "action_space"):
+        if key not in info:
+            raise InvalidInputError(f"the run description lacks {key!r}")
+    checked = {k: check_value(k, info[k], hint) for k, hint in DESCRIPTION_FIELDS.items() if k in info}
+    for key in ("seed", "num_timesteps"):
+        if checked.get(key, 0) < 0:
+            raise InvalidInputError(f"{key} must be >= 0, got {checked[key]}")
+    params = info.get("env_params") or {}
+    if not isinstance(params, dict) or not all(isinstance(k, str) for k in params):
+        raise InvalidInputError(f"env_params must be an object of parameter names to numbers, got {show(params)}")
+    return {**info, **checked, "env_params": {k: check_value(f"env_params.{k}", v, float) for k, v in params.items()}}
 
 
 def agent_class(algo: str) -> type[Agent]:

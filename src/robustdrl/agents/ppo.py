@@ -53,7 +53,7 @@ from flax import struct
 from jax import Array
 
 from robustdrl.agents.base import Agent
-from robustdrl.configs import require
+from robustdrl.configs import check_fields, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.networks import ACTIVATIONS, MLP
 
@@ -88,7 +88,7 @@ class PPOConfig:
     """
 
     learning_rate: float = 3e-4
-    lr_schedule: str = "linear"
+    lr_schedule: str = choice("linear", SCHEDULES)
     n_envs: int = 8
     n_steps: int = 32
     batch_size: int = 256
@@ -96,14 +96,14 @@ class PPOConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.8
     clip_range: float = 0.2
-    clip_schedule: str = "linear"
+    clip_schedule: str = choice("linear", SCHEDULES)
     normalize_advantage: bool = True
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float | None = 0.5
     adam_eps: float = 1e-5
     hidden: tuple[int, ...] = (256, 256)
-    activation: str = "relu"
+    activation: str = choice("relu", ACTIVATIONS)
     ortho_init: bool = True
     log_std_init: float = 0.0
     normalize_obs: bool = False
@@ -112,37 +112,26 @@ class PPOConfig:
     clip_reward: float = 10.0
 
     def __post_init__(self) -> None:
-        def finite(x: Any) -> bool:
-            return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-        def whole(x: Any) -> bool:
-            return isinstance(x, int) and not isinstance(x, bool)
-
-        require(finite(self.learning_rate) and self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate!r}")
-        require(self.lr_schedule in SCHEDULES, f"lr_schedule must be one of {', '.join(SCHEDULES)}; got {self.lr_schedule!r}")
-        require(self.clip_schedule in SCHEDULES, f"clip_schedule must be one of {', '.join(SCHEDULES)}; got {self.clip_schedule!r}")
+        check_fields(self)
+        require(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate!r}")
         for name in ("n_envs", "n_steps", "batch_size", "n_epochs"):
             value = getattr(self, name)
-            require(whole(value) and value >= 1, f"{name} must be an integer >= 1, got {value!r}")
+            require(value >= 1, f"{name} must be an integer >= 1, got {value!r}")
         rollout = self.n_envs * self.n_steps
         require(rollout % self.batch_size == 0,
                 f"batch_size ({self.batch_size}) must divide the rollout size n_envs * n_steps = {rollout}")
-        require(finite(self.gamma) and 0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma!r}")
-        require(finite(self.gae_lambda) and 0.0 <= self.gae_lambda <= 1.0, f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
-        require(finite(self.clip_range) and self.clip_range > 0, f"clip_range must be > 0, got {self.clip_range!r}")
-        require(finite(self.ent_coef) and self.ent_coef >= 0, f"ent_coef must be >= 0, got {self.ent_coef!r}")
-        require(finite(self.vf_coef) and self.vf_coef >= 0, f"vf_coef must be >= 0, got {self.vf_coef!r}")
-        require(self.max_grad_norm is None or (finite(self.max_grad_norm) and self.max_grad_norm > 0),
+        require(0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma!r}")
+        require(0.0 <= self.gae_lambda <= 1.0, f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
+        require(self.clip_range > 0, f"clip_range must be > 0, got {self.clip_range!r}")
+        require(self.ent_coef >= 0, f"ent_coef must be >= 0, got {self.ent_coef!r}")
+        require(self.vf_coef >= 0, f"vf_coef must be >= 0, got {self.vf_coef!r}")
+        require(self.max_grad_norm is None or self.max_grad_norm > 0,
                 f"max_grad_norm must be > 0 or null, got {self.max_grad_norm!r}")
-        require(finite(self.adam_eps) and self.adam_eps > 0, f"adam_eps must be > 0, got {self.adam_eps!r}")
-        require(len(self.hidden) >= 1 and all(whole(h) and h >= 1 for h in self.hidden),
+        require(self.adam_eps > 0, f"adam_eps must be > 0, got {self.adam_eps!r}")
+        require(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
                 f"hidden must be a non-empty list of positive integer widths, got {self.hidden!r}")
-        require(self.activation in ACTIVATIONS, f"activation must be one of {', '.join(sorted(ACTIVATIONS))}; got {self.activation!r}")
-        require(finite(self.log_std_init), f"log_std_init must be a finite number, got {self.log_std_init!r}")
-        for name in ("normalize_advantage", "ortho_init", "normalize_obs", "normalize_reward"):
-            require(isinstance(getattr(self, name), bool), f"{name} must be true or false, got {getattr(self, name)!r}")
-        require(finite(self.clip_obs) and self.clip_obs > 0, f"clip_obs must be > 0, got {self.clip_obs!r}")
-        require(finite(self.clip_reward) and self.clip_reward > 0, f"clip_reward must be > 0, got {self.clip_reward!r}")
+        require(self.clip_obs > 0, f"clip_obs must be > 0, got {self.clip_obs!r}")
+        require(self.clip_reward > 0, f"clip_reward must be > 0, got {self.clip_reward!r}")
 
     @property
     def rollout_size(self) -> int:

@@ -38,10 +38,10 @@ from flax import struct
 from jax import Array
 
 from robustdrl.agents.base import OffPolicyAgent
-from robustdrl.configs import check_alpha, check_penalize, require
+from robustdrl.configs import check_alpha, check_fields, check_penalize, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.losses import quantile_huber_loss
-from robustdrl.networks import QuantileQNetwork
+from robustdrl.networks import ACTIVATIONS, QuantileQNetwork
 from robustdrl.replay import ReplayBuffer, Transition, replay_gather, replay_sample_indices
 from robustdrl.risk import quantile_fractions, quantile_mean, risk_adjusted_value
 
@@ -81,7 +81,7 @@ class QRDQNConfig:
     n_quantiles: int = 10
     kappa: float = 1.0
     hidden: tuple[int, ...] = (256, 256)
-    activation: str = "relu"
+    activation: str = choice("relu", ACTIVATIONS)
     exploration_fraction: float = 0.16
     exploration_initial_eps: float = 1.0
     exploration_final_eps: float = 0.04
@@ -89,6 +89,7 @@ class QRDQNConfig:
     adam_eps: float | None = None
 
     def __post_init__(self) -> None:
+        check_fields(self)
         require(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate}")
         require(self.buffer_size >= 1, f"buffer_size must be >= 1, got {self.buffer_size}")
         require(self.learning_starts >= 0, f"learning_starts must be >= 0, got {self.learning_starts}")
@@ -101,7 +102,7 @@ class QRDQNConfig:
                 "gradient_steps must be >= 1, or -1 for 'as many as env steps collected'")
         require(self.n_quantiles >= 1, f"n_quantiles must be >= 1, got {self.n_quantiles}")
         require(self.kappa >= 0, f"kappa must be >= 0, got {self.kappa}")
-        require(len(self.hidden) >= 1 and all(int(h) >= 1 for h in self.hidden),
+        require(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
                 f"hidden must be a non-empty list of positive widths, got {self.hidden}")
         require(0.0 < self.exploration_fraction <= 1.0, "exploration_fraction must be in (0, 1]")
         require(0.0 <= self.exploration_final_eps <= 1.0 and 0.0 <= self.exploration_initial_eps <= 1.0,

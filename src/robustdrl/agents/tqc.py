@@ -35,7 +35,6 @@ temperature, targets) is one jitted function; a training phase of ``gradient_ste
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import partial
 from typing import Any, ClassVar
@@ -49,10 +48,10 @@ from flax import struct
 from jax import Array
 
 from robustdrl.agents.base import OffPolicyAgent
-from robustdrl.configs import require
+from robustdrl.configs import check_fields, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.losses import quantile_huber_loss
-from robustdrl.networks import CriticEnsemble, SquashedGaussianActor, sample_squashed
+from robustdrl.networks import ACTIVATIONS, CriticEnsemble, SquashedGaussianActor, sample_squashed
 from robustdrl.replay import ReplayBuffer, Transition, replay_gather, replay_sample_indices
 from robustdrl.risk import quantile_fractions, risk_adjusted_value
 
@@ -85,7 +84,7 @@ class SoftActorCriticConfig:
     """
 
     learning_rate: float = 3e-4
-    lr_schedule: str = "constant"
+    lr_schedule: str = choice("constant", LR_SCHEDULES)
     buffer_size: int = 1_000_000
     learning_starts: int = 100
     batch_size: int = 256
@@ -96,14 +95,14 @@ class SoftActorCriticConfig:
     n_critics: int = 2
     actor_hidden: tuple[int, ...] = (256, 256)
     critic_hidden: tuple[int, ...] = (256, 256)
-    activation: str = "relu"
+    activation: str = choice("relu", ACTIVATIONS)
     initial_temperature: float = 1.0
     target_entropy: float | None = None
     adam_eps: float = 1e-8
 
     def __post_init__(self) -> None:
+        check_fields(self)
         require(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate}")
-        require(self.lr_schedule in LR_SCHEDULES, f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         require(self.buffer_size >= 1, f"buffer_size must be >= 1, got {self.buffer_size}")
         require(self.learning_starts >= 0, f"learning_starts must be >= 0, got {self.learning_starts}")
         require(self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}")
@@ -115,11 +114,9 @@ class SoftActorCriticConfig:
         require(self.n_critics >= 1, f"n_critics must be >= 1, got {self.n_critics}")
         for name in ("actor_hidden", "critic_hidden"):
             widths = getattr(self, name)
-            require(len(widths) >= 1 and all(int(h) >= 1 for h in widths),
+            require(len(widths) >= 1 and all(h >= 1 for h in widths),
                     f"{name} must be a non-empty list of positive widths, got {widths}")
         require(self.initial_temperature > 0, f"initial_temperature must be > 0, got {self.initial_temperature}")
-        require(self.target_entropy is None or math.isfinite(self.target_entropy),
-                "target_entropy must be a finite number or null (-dim(A))")
         require(self.adam_eps > 0, f"adam_eps must be > 0, got {self.adam_eps}")
 
     @property

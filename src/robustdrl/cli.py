@@ -16,6 +16,7 @@ from typing import Annotated, Any
 
 import typer
 
+from robustdrl.configs import show
 from robustdrl.errors import InvalidInputError
 
 app = typer.Typer(
@@ -37,11 +38,13 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     overrides: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
-            fail(f"--set expects key=value, got {item!r}")
+            fail(f"--set expects key=value, got {show(item)}")
         key, raw = item.split("=", 1)
+        if not key.strip():
+            fail(f"--set expects key=value with a field name before '=', got {show(item)}")
         try:
             value = json.loads(raw)
-        except json.JSONDecodeError:
+        except (ValueError, RecursionError):  # not JSON, too long an integer or too deep: the text as given
             value = raw
         overrides[key.strip()] = value
     return overrides
@@ -378,7 +381,8 @@ def run(argv: list[str] | None = None) -> int:
         if isinstance(code, int):
             return code
     except InvalidInputError as exc:
-        typer.echo(f"error: {exc}", err=True)
+        # One line whatever the message quotes (a key or file name may hold a newline).
+        typer.echo(f"error: {' '.join(str(exc).split())}", err=True)
         return 2
     except typer.Exit as exc:
         return exc.exit_code

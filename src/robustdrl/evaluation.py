@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
+from robustdrl.configs import show
 from robustdrl.errors import InvalidInputError
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
@@ -133,6 +135,9 @@ def evaluate_policy(policy: Any, env_id: str, episodes: int = 20, seed: int = 0,
 # ----------------------------------------------------------------------------------------------
 
 
+MAX_GRID_POINTS = 10_000  # a grid is evaluated with episodes x points envs at once
+
+
 def _clean_float(value: float) -> float:
     """Drop linspace's last-bit noise (0.7000000000000001 -> 0.7) so tables and legends read cleanly."""
     return float(f"{value:.12g}")
@@ -141,14 +146,17 @@ def _clean_float(value: float) -> float:
 def _check_values(values: Sequence[float], source: str) -> list[float]:
     if len(values) == 0:
         raise InvalidInputError(f"the value list {source} is empty; give start:stop:count or a comma list")
+    if len(values) > MAX_GRID_POINTS:
+        raise InvalidInputError(f"the value list {source} has {len(values)} values; at most {MAX_GRID_POINTS}")
     checked = []
     for value in values:
         if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(float(value)):
-            raise InvalidInputError(f"values must be finite numbers, got {value!r} in {source}")
+            raise InvalidInputError(f"values must be finite numbers, got {show(value)} in {source}")
         checked.append(float(value))
-    repeated = sorted({v for v in checked if checked.count(v) > 1})
+    repeated = sorted(v for v, n in Counter(checked).items() if n > 1)
     if repeated:
-        raise InvalidInputError(f"values repeat {', '.join(f'{v:g}' for v in repeated)} in {source}")
+        shown = ", ".join(f"{v:g}" for v in repeated[:5]) + (", ..." if len(repeated) > 5 else "")
+        raise InvalidInputError(f"values repeat {shown} in {source}")
     return checked
 
 
@@ -162,30 +170,36 @@ def parse_values(spec: str) -> list[float]:
     if ":" in text:
         parts = [p.strip() for p in text.split(":")]
         if len(parts) != 3:
-            raise InvalidInputError(f"malformed range {spec!r}: expected start:stop:count, e.g. 0.5:2.0:16")
+            raise InvalidInputError(f"malformed range {show(spec)}: expected start:stop:count, e.g. 0.5:2.0:16")
         try:
             start, stop = float(parts[0]), float(parts[1])
         except ValueError:
-            raise InvalidInputError(f"malformed range {spec!r}: start and stop must be numbers, e.g. 0.5:2.0:16") from None
+            raise InvalidInputError(f"malformed range {show(spec)}: start and stop must be numbers, e.g. 0.5:2.0:16") from None
         try:
             count = int(parts[2])
         except ValueError:
-            raise InvalidInputError(f"malformed range {spec!r}: count must be an integer >= 2, e.g. 0.5:2.0:16") from None
+            raise InvalidInputError(f"malformed range {show(spec)}: count must be an integer >= 2, e.g. 0.5:2.0:16") from None
         if not (math.isfinite(start) and math.isfinite(stop)):
-            raise InvalidInputError(f"malformed range {spec!r}: start and stop must be finite")
+            raise InvalidInputError(f"malformed range {show(spec)}: start and stop must be finite")
         if count < 2:
-            raise InvalidInputError(f"malformed range {spec!r}: count must be >= 2 (for one value, give just the value)")
+            raise InvalidInputError(f"malformed range {show(spec)}: count must be >= 2 (for one value, give just the value)")
+        if count > MAX_GRID_POINTS:
+            raise InvalidInputError(f"malformed range {show(spec)}: count must be <= {MAX_GRID_POINTS}")
         if start == stop:
-            raise InvalidInputError(f"malformed range {spec!r}: start and stop are equal")
-        return [_clean_float(v) for v in np.linspace(start, stop, count)]
+            raise InvalidInputError(f"malformed range {show(spec)}: start and stop are equal")
+        # Through the list check: the grid of a range overflowing to inf, or of points too close to
+        # tell apart, is refused like the same list typed out.
+        with np.errstate(over="ignore", invalid="ignore"):
+            grid = np.linspace(start, stop, count)
+        return _check_values([_clean_float(v) for v in grid], show(spec))
     items = [p.strip() for p in text.split(",")]
     if any(not p for p in items):
-        raise InvalidInputError(f"malformed value list {spec!r}: empty item; e.g. 0.5,1,2")
+        raise InvalidInputError(f"malformed value list {show(spec)}: empty item; e.g. 0.5,1,2")
     try:
         values = [float(p) for p in items]
     except ValueError:
-        raise InvalidInputError(f"malformed value list {spec!r}: every item must be a number, e.g. 0.5,1,2") from None
-    return _check_values(values, repr(spec))
+        raise InvalidInputError(f"malformed value list {show(spec)}: every item must be a number, e.g. 0.5,1,2") from None
+    return _check_values(values, show(spec))
 
 
 def evaluate_robustness(policy: Any, env_id: str | None, param: str, values: Sequence[float] | str,

@@ -16,7 +16,7 @@ from typing import Annotated, Any
 
 import typer
 
-from robustdrl.configs import show
+from robustdrl.configs import INT_LIMIT, show
 from robustdrl.errors import InvalidInputError
 
 app = typer.Typer(
@@ -82,8 +82,8 @@ def train(
     from robustdrl import runs
     from robustdrl.agents.base import agent_class
 
-    if steps <= 0:
-        fail(f"--steps must be > 0, got {steps}")
+    if not 0 < steps < INT_LIMIT:
+        fail(f"--steps must be > 0 and < 2**31, got {steps}")
     if seed < 0:
         fail(f"--seed must be >= 0, got {seed}")
     if checkpoint_every < 0:

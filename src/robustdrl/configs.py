@@ -19,21 +19,28 @@ PENALIZE_MODES = ("none", "train", "test", "both")
 # Integer fields become array sizes and loop counts inside jitted code, where JAX's default integers
 # are 32-bit: a larger value would overflow there, far from the input that caused it.
 INT_LIMIT = 2**31
+SEED_LIMIT = 2**32  # seeds are 32-bit: jax.random.PRNGKey and NumPy's generators take them as such
 
 
 def check_alpha(alpha: Any) -> float:
     try:
         value = float(alpha)
-    except (TypeError, ValueError):
-        raise InvalidInputError(f"alpha must be a number >= 0, got {alpha!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInputError(f"alpha must be a finite number >= 0, got {show(alpha)}") from None
     if math.isnan(value) or value < 0 or math.isinf(value):
-        raise InvalidInputError(f"alpha must be a finite number >= 0, got {alpha!r}")
+        raise InvalidInputError(f"alpha must be a finite number >= 0, got {show(alpha)}")
     return value
+
+
+def check_seed(seed: Any, name: str = "seed") -> int:
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not 0 <= seed < SEED_LIMIT:
+        raise InvalidInputError(f"{name} must be an integer in [0, 2**32), got {show(seed)}")
+    return int(seed)
 
 
 def check_penalize(penalize: Any) -> str:
     if penalize not in PENALIZE_MODES:
-        raise InvalidInputError(f"penalize must be one of {', '.join(PENALIZE_MODES)}; got {penalize!r}")
+        raise InvalidInputError(f"penalize must be one of {', '.join(PENALIZE_MODES)}; got {show(penalize)}")
     return penalize
 
 
@@ -76,7 +83,8 @@ def _as_int(value: Any) -> int | None:
     return int(value)
 
 
-def _as_float(value: Any) -> float | None:
+def finite_float(value: Any) -> float | None:
+    """``value`` as a finite float if it is a real number (not a bool) that has one, else None."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return None
     try:
@@ -95,7 +103,7 @@ def _as_ints(value: Any) -> tuple[int, ...] | None:
 
 _KINDS: dict[Any, tuple[Any, str]] = {
     int: (_as_int, f"an integer (int) with |value| < 2**{INT_LIMIT.bit_length() - 1}"),
-    float: (_as_float, "a finite number (float)"),
+    float: (finite_float, "a finite number (float)"),
     bool: (lambda v: bool(v) if isinstance(v, bool) else None, "true or false (bool)"),
     tuple[int, ...]: (_as_ints, f"a list of integers (tuple of int) with |value| < 2**{INT_LIMIT.bit_length() - 1}"),
     str: (lambda v: v if isinstance(v, str) else None, "a string (str)"),

@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from robustdrl.configs import show
+from robustdrl.configs import check_seed, finite_float, show
 from robustdrl.errors import InvalidInputError
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
@@ -107,8 +107,7 @@ def run_episodes(policy: BatchPolicy, env_fns: list[Callable[[], gym.Env]], seed
 def _check_episodes_and_seed(episodes: Any, seed: Any) -> None:
     if isinstance(episodes, bool) or not isinstance(episodes, numbers.Integral) or episodes < 1:
         raise InvalidInputError(f"episodes must be an integer >= 1, got {episodes!r}")
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
-        raise InvalidInputError(f"seed must be an integer >= 0, got {seed!r}")
+    check_seed(seed)
 
 
 def evaluate_policy(policy: Any, env_id: str, episodes: int = 20, seed: int = 0,
@@ -150,9 +149,10 @@ def _check_values(values: Sequence[float], source: str) -> list[float]:
         raise InvalidInputError(f"the value list {source} has {len(values)} values; at most {MAX_GRID_POINTS}")
     checked = []
     for value in values:
-        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(float(value)):
+        number = finite_float(value)
+        if number is None:
             raise InvalidInputError(f"values must be finite numbers, got {show(value)} in {source}")
-        checked.append(float(value))
+        checked.append(number)
     repeated = sorted(v for v, n in Counter(checked).items() if n > 1)
     if repeated:
         shown = ", ".join(f"{v:g}" for v in repeated[:5]) + (", ..." if len(repeated) > 5 else "")

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from robustdrl.agents import ppo, qrdqn, tqc
-from robustdrl.configs import check_alpha, check_penalize
+from robustdrl.configs import check_alpha, check_penalize, check_seed
 from robustdrl.envs.native import NativeEnv, make_native
 from robustdrl.errors import InvalidInputError
 from robustdrl.replay import Transition, replay_add, replay_init
@@ -331,7 +331,7 @@ def agent_grid(seeds: Sequence[int], alphas: Sequence[float], penalize: str | Se
     modes = [penalize] if isinstance(penalize, str) else list(penalize)
     if not seeds or not alphas or not modes:
         raise InvalidInputError("seeds, alphas and penalize modes must be non-empty")
-    return [{"seed": int(s), "alpha": check_alpha(a), "penalize": check_penalize(m)}
+    return [{"seed": check_seed(s), "alpha": check_alpha(a), "penalize": check_penalize(m)}
             for m, a, s in itertools.product(modes, alphas, seeds)]
 
 

@@ -21,6 +21,7 @@ from robustdrl.configs import (
     build_config,
     check_alpha,
     check_penalize,
+    check_seed,
     check_value,
     config_to_dict,
     replace_config,
@@ -107,9 +108,7 @@ class Agent:
     ) -> None:
         self.alpha = check_alpha(alpha)
         self.penalize = check_penalize(penalize)
-        if not isinstance(seed, int | np.integer) or isinstance(seed, bool) or seed < 0:
-            raise InvalidInputError(f"seed must be an integer >= 0, got {seed!r}")
-        self.seed = int(seed)
+        self.seed = check_seed(seed)
         self.env_params = dict(env_params or {})
         if env is not None:
             self.env, self.env_id = resolve_env(env, self.env_params)

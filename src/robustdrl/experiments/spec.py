@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import numbers
 import re
 from dataclasses import dataclass, field
@@ -58,6 +57,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from robustdrl.configs import INT_LIMIT, SEED_LIMIT, finite_float, show
 from robustdrl.errors import InvalidInputError
 
 TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers")
@@ -237,17 +237,18 @@ class _Checker:
             self.fail(key, f"must be a non-empty string; got {_kind(value)}")
         return value
 
-    def integer(self, value: Any, key: str, minimum: int) -> int:
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-            self.fail(key, f"must be an integer >= {minimum}; got {value!r}")
+    def integer(self, value: Any, key: str, minimum: int, limit: int = INT_LIMIT) -> int:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not minimum <= value < limit:
+            self.fail(key, f"must be an integer >= {minimum} and < 2**{limit.bit_length() - 1}; got {show(value)}")
         return int(value)
 
     def number(self, value: Any, key: str, minimum: float | None = None) -> float:
-        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(float(value)):
-            self.fail(key, f"must be a finite number; got {value!r}")
-        if minimum is not None and float(value) < minimum:
-            self.fail(key, f"must be >= {minimum:g}; got {value!r}")
-        return float(value)
+        number = finite_float(value)
+        if number is None:
+            self.fail(key, f"must be a finite number; got {show(value)}")
+        if minimum is not None and number < minimum:
+            self.fail(key, f"must be >= {minimum:g}; got {show(value)}")
+        return number
 
     def items(self, value: Any, key: str, what: str) -> list[Any]:
         if not isinstance(value, list):
@@ -264,7 +265,7 @@ class _Checker:
             seen.add(v)
 
     def seeds(self, value: Any, key: str) -> tuple[int, ...]:
-        seeds = [self.integer(s, f"{key}[{i}]", 0) for i, s in enumerate(self.items(value, key, "integers >= 0"))]
+        seeds = [self.integer(s, f"{key}[{i}]", 0, SEED_LIMIT) for i, s in enumerate(self.items(value, key, "integers >= 0"))]
         self.unique(seeds, key)
         return tuple(seeds)
 
@@ -303,7 +304,9 @@ def _kind(value: Any) -> str:
     if value is None:
         return "nothing (null)"
     names = {str: "a string", bool: "a boolean", int: "an integer", float: "a number", list: "a list", dict: "a mapping"}
-    return f"{names.get(type(value), type(value).__name__)} {value!r}" if not isinstance(value, dict | list) else names[type(value)]
+    if isinstance(value, dict | list):
+        return names[type(value)]
+    return f"{names.get(type(value), type(value).__name__)} {show(value)}"
 
 
 def _join(prefix: str, key: str) -> str:
@@ -330,6 +333,8 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
     check = _Checker(source)
     try:
         raw = yaml.safe_load(file.read_text(encoding="utf-8"))
+    except (ValueError, RecursionError) as exc:  # an over-long integer literal; nesting too deep
+        check.fail("", f"is not valid YAML ({exc.__class__.__name__}: {show(str(exc), 80)})")
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
@@ -353,7 +358,7 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
     param = check.string(ev["param"], "evaluation.param")
     values = check.values(ev["values"], "evaluation.values")
     episodes = check.integer(ev.get("episodes", 20), "evaluation.episodes", 1)
-    eval_seed = check.integer(ev.get("seed", 0), "evaluation.seed", 0)
+    eval_seed = check.integer(ev.get("seed", 0), "evaluation.seed", 0, SEED_LIMIT)
 
     if quick and tier not in (None, "quick"):
         raise InvalidInputError(f"--quick and --tier {tier} are exclusive: --quick is the tier 'quick'")

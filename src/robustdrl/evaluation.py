@@ -104,6 +104,21 @@ def run_episodes(policy: BatchPolicy, env_fns: list[Callable[[], gym.Env]], seed
             env.close()
 
 
+def _check_fits(policy: Any, env: gym.Env, env_id: str) -> None:
+    """An agent's spaces against the env it is about to be evaluated on."""
+    from robustdrl.agents.base import Agent
+
+    if not isinstance(policy, Agent):
+        return
+    if tuple(env.observation_space.shape) != tuple(policy.obs_shape):
+        raise InvalidInputError(
+            f"the policy expects observations of shape {tuple(policy.obs_shape)}, {env_id} gives {env.observation_space.shape}"
+        )
+    mine, theirs = policy.action_space, env.action_space
+    if type(mine) is not type(theirs) or mine.shape != theirs.shape or getattr(mine, "n", None) != getattr(theirs, "n", None):
+        raise InvalidInputError(f"the policy acts in {policy.action_space}, {env_id} takes {env.action_space}")
+
+
 def _check_episodes_and_seed(episodes: Any, seed: Any) -> None:
     if isinstance(episodes, bool) or not isinstance(episodes, numbers.Integral) or episodes < 1:
         raise InvalidInputError(f"episodes must be an integer >= 1, got {episodes!r}")
@@ -118,7 +133,11 @@ def evaluate_policy(policy: Any, env_id: str, episodes: int = 20, seed: int = 0,
     _check_episodes_and_seed(episodes, seed)
     batch_policy, meta = as_batch_policy(policy)
     params = dict(env_params or {})
-    make_env(env_id, **params).close()  # validate id and params before building the other envs
+    probe = make_env(env_id, **params)  # validate id and params before building the other envs
+    try:
+        _check_fits(policy, probe, env_id)
+    finally:
+        probe.close()
     returns, lengths = run_episodes(
         batch_policy, [lambda: make_env(env_id, **params) for _ in range(episodes)], [seed + i for i in range(episodes)]
     )
@@ -243,10 +262,7 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str, values: Seq
     try:
         for value in grid:
             probe.family.validate({param: value}, env_id)
-        if isinstance(policy, Agent) and tuple(probe.observation_space.shape) != tuple(policy.obs_shape):
-            raise InvalidInputError(
-                f"the policy expects observations of shape {tuple(policy.obs_shape)}, {env_id} gives {probe.observation_space.shape}"
-            )
+        _check_fits(policy, probe, env_id)
     finally:
         probe.close()
 

@@ -53,18 +53,34 @@ def space_to_json(space: gym.Space) -> dict[str, Any]:
     raise InvalidInputError(f"unsupported space {space}; robustdrl supports Discrete and Box")
 
 
-def space_from_json(data: dict[str, Any]) -> gym.Space:
-    try:
-        if data["type"] == "discrete":
-            return gym.spaces.Discrete(int(data["n"]))
-        if data["type"] == "box":
-            shape = tuple(int(x) for x in data["shape"])
-            low = np.array([-np.inf if x is None else x for x in data["low"]], np.float32).reshape(shape)
-            high = np.array([np.inf if x is None else x for x in data["high"]], np.float32).reshape(shape)
-            return gym.spaces.Box(low, high, shape, np.float32)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RunFolderError(f"config.json has a malformed space description ({exc})") from None
-    raise RunFolderError(f"config.json has an unknown space type {data.get('type')!r}")
+MAX_SPACE_SIZE = 2**20  # elements of an observation or action box
+
+
+def space_from_json(data: Any, name: str = "space") -> gym.Space:
+    """The space a :func:`space_to_json` dict describes; every value checked."""
+    if not isinstance(data, dict) or data.get("type") not in ("discrete", "box"):
+        raise InvalidInputError(f"{name} must be an object with type discrete or box, got {show(data)}")
+    if data["type"] == "discrete":
+        n = check_value(f"{name}.n", data.get("n"), int)
+        if n < 1:
+            raise InvalidInputError(f"{name}.n must be >= 1, got {n}")
+        return gym.spaces.Discrete(n)
+    shape = check_value(f"{name}.shape", data.get("shape"), tuple[int, ...])
+    if not shape or min(shape) < 1 or math.prod(shape) > MAX_SPACE_SIZE:
+        raise InvalidInputError(f"{name}.shape must be a non-empty list of sizes >= 1 with at most "
+                                f"{MAX_SPACE_SIZE} elements in all, got {list(shape)}")
+    low, high = (_bounds(data.get(key), math.prod(shape), f"{name}.{key}", sign) for key, sign in (("low", -1), ("high", 1)))
+    if np.any(low > high):
+        raise InvalidInputError(f"{name}: every low bound must be <= its high bound")
+    return gym.spaces.Box(low.reshape(shape), high.reshape(shape), shape, np.float32)
+
+
+def _bounds(values: Any, size: int, name: str, sign: int) -> np.ndarray:
+    """A box's bounds from JSON: ``size`` numbers, null for an infinite bound."""
+    if not isinstance(values, list) or len(values) != size:
+        raise InvalidInputError(f"{name} must be a list of {size} numbers or nulls, got {show(values)}")
+    bounds = [sign * math.inf if v is None else check_value(name, v, float) for v in values]
+    return np.array(bounds, np.float32)
 
 
 def resolve_env(env: str | gym.Env, env_params: dict[str, Any] | None = None) -> tuple[gym.Env, str | None]:
@@ -238,8 +254,8 @@ class Agent:
             penalize=info.get("penalize", "both"),
             seed=info.get("seed", 0),
             config=config,
-            observation_space=space_from_json(info["observation_space"]),
-            action_space=space_from_json(info["action_space"]),
+            observation_space=space_from_json(info["observation_space"], "observation_space"),
+            action_space=space_from_json(info["action_space"], "action_space"),
         )
         if env is None:
             agent.env_id = info.get("env_id")

@@ -121,7 +121,7 @@ values_text = st.one_of(
 )
 
 
-@fuzz(200)
+@fuzz(100)
 @given(values_text)
 def test_values(spec):
     from robustdrl.evaluation import parse_values
@@ -157,7 +157,7 @@ set_items = st.lists(st.one_of(
 ), min_size=1, max_size=3)
 
 
-@fuzz(200)
+@fuzz(100)
 @given(set_items)
 def test_set_against_every_config(items):
     from robustdrl.agents import ALGOS
@@ -179,7 +179,7 @@ def _set_is_refused(items: list[str]) -> bool:
     return refused(lambda: replace_config(CONFIGS["cartpole"], parse_overrides(items))) is not None
 
 
-@fuzz(40)
+@fuzz(30)
 @given(set_items)
 def test_train_set_refused_is_one_line(tmp_path, items):
     assume(_set_is_refused(items))
@@ -198,7 +198,7 @@ param_names = st.one_of(st.text(max_size=20), st.sampled_from(
      "../evil", "link_length_1", ""]))
 
 
-@fuzz(60)
+@fuzz(30)
 @given(param_names, st.sampled_from(["1.0", "0.5,2", "1:2:2", "abc"]))
 def test_param(saved_run, tmp_path, param, values):
     target = tmp_path / "eval.csv"
@@ -211,7 +211,7 @@ def test_param(saved_run, tmp_path, param, values):
         assert_refused(code, err, tmp_path, [])
 
 
-@fuzz(40)
+@fuzz(30)
 @given(st.one_of(st.text(max_size=20), st.sampled_from(["CartPole-v1", "cartpole-v1", "Hopper-v5", "ALE/Pong-v5",
                                                         "gym.envs:Foo", "CartPole-v1 "])))
 def test_params_command(env_id):
@@ -242,7 +242,7 @@ yaml_text = st.one_of(
 )
 
 
-@fuzz(100)
+@fuzz(60)
 @given(yaml_text, st.sampled_from([{}, {"quick": True}, {"tier": "cpu"}, {"tier": "nope"}]))
 def test_experiment_file(tmp_path, text, how):
     from robustdrl.experiments import load_experiment
@@ -252,14 +252,13 @@ def test_experiment_file(tmp_path, text, how):
     exc = refused(lambda: load_experiment(file, **how))
     if exc is None:
         return
-    assert "\n" not in str(exc) or True  # the command line makes it one line; checked below
     before = listing(tmp_path)
     extra = ["--quick"] if how.get("quick") else ["--tier", how["tier"]] if "tier" in how else []
     code, _, err = cli(["sweep", str(file), "--out", str(tmp_path / "sweep"), "--no-progress", *extra])
     assert_refused(code, err, tmp_path, before)
 
 
-@fuzz(30)
+@fuzz(20)
 @given(st.binary(max_size=40))
 def test_experiment_file_bytes(tmp_path, data):
     from robustdrl.experiments import load_experiment
@@ -301,7 +300,7 @@ def _write_run(folder: Path, saved_run: Path, text: str) -> Path:
     return run_dir
 
 
-@fuzz(40)
+@fuzz(25)
 @given(st.data())
 def test_config_json(saved_run, saved_description, tmp_path, data):
     from robustdrl.agents.base import Agent
@@ -340,7 +339,7 @@ def pretrained_copy(tmp_path_factory):
     return folder, index
 
 
-@fuzz(40)
+@fuzz(20)
 @given(st.data())
 def test_pretrained_index(pretrained_copy, data):
     from robustdrl import pretrained

@@ -101,11 +101,19 @@ def _as_ints(value: Any) -> tuple[int, ...] | None:
     return None if None in items else items
 
 
+def _as_floats(value: Any) -> tuple[float, ...] | None:
+    if not isinstance(value, list | tuple):
+        return None
+    items = tuple(finite_float(v) for v in value)
+    return None if None in items else items
+
+
 _KINDS: dict[Any, tuple[Any, str]] = {
     int: (_as_int, f"an integer (int) with |value| < 2**{INT_LIMIT.bit_length() - 1}"),
     float: (finite_float, "a finite number (float)"),
     bool: (lambda v: bool(v) if isinstance(v, bool) else None, "true or false (bool)"),
     tuple[int, ...]: (_as_ints, f"a list of integers (tuple of int) with |value| < 2**{INT_LIMIT.bit_length() - 1}"),
+    tuple[float, ...]: (_as_floats, "a list of finite numbers (tuple of float)"),
     str: (lambda v: v if isinstance(v, str) else None, "a string (str)"),
 }
 

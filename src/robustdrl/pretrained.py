@@ -79,7 +79,46 @@ def pretrained_info(name: str) -> dict[str, Any]:
         raise RunFolderError(
             f"no pretrained model {PREFIX}{key}: shipped experiments are {', '.join(experiments)}{hint}"
         )
-    return models[key]
+    return _check_entry(key, models[key])
+
+
+def _check_entry(key: str, entry: Any) -> dict[str, Any]:
+    """One index entry with what readers of it use checked: the file, its checksum, the run's
+    description and the nominal return."""
+    from robustdrl.agents.base import check_description
+    from robustdrl.configs import check_alpha, check_penalize, check_value
+    from robustdrl.errors import InvalidInputError
+
+    try:
+        if not isinstance(entry, dict):
+            raise InvalidInputError("must be an object")
+        file = check_value("file", entry.get("file"), str)
+        if not file or Path(file).is_absolute() or ".." in Path(file).parts:
+            raise InvalidInputError(f"file must be a path inside the package, got {file!r}")
+        check_value("sha256", entry.get("sha256"), str)
+        run = check_description(entry.get("run"))
+        for name in ("env_id", "alpha", "penalize", "seed", "num_timesteps"):
+            if name not in run or run[name] is None:
+                raise InvalidInputError(f"run lacks {name!r}")
+        check_alpha(run["alpha"])
+        check_penalize(run["penalize"])
+        _check_nominal(entry.get("nominal"))
+    except InvalidInputError as exc:
+        raise RunFolderError(f"the pretrained index entry {key}: {exc} (reinstall robustdrl)") from None
+    return entry
+
+
+def _check_nominal(nominal: Any) -> None:
+    from robustdrl.configs import check_value
+    from robustdrl.errors import InvalidInputError
+
+    if not isinstance(nominal, dict):
+        raise InvalidInputError("nominal must be an object")
+    check_value("nominal.mean", nominal.get("mean"), float)
+    check_value("nominal.episodes", nominal.get("episodes"), int)
+    ci95 = check_value("nominal.ci95", nominal.get("ci95"), tuple[float, ...])
+    if len(ci95) != 2:
+        raise InvalidInputError(f"nominal.ci95 must be two numbers, got {list(ci95)}")
 
 
 def _storage_template(policy: Any) -> Any:

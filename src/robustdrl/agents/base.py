@@ -235,7 +235,7 @@ class Agent:
         Every value is checked (config fields against their declared types, the run's own fields
         here); a bad one raises :class:`RunFolderError` naming ``source`` and the field."""
         try:
-            return cls._from_checked_description(_check_description(info), env)
+            return cls._from_checked_description(check_description(info), env)
         except RunFolderError:
             raise
         except InvalidInputError as exc:
@@ -305,7 +305,7 @@ DESCRIPTION_FIELDS: dict[str, Any] = {
 }
 
 
-def _check_description(info: Any) -> dict[str, Any]:
+def check_description(info: Any) -> dict[str, Any]:
     """A :meth:`Agent.describe` dict with the run's own fields type-checked."""
     if not isinstance(info, dict):
         raise InvalidInputError("the run description must be an object")

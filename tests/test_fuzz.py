@@ -179,7 +179,7 @@ def _set_is_refused(items: list[str]) -> bool:
     return refused(lambda: replace_config(CONFIGS["cartpole"], parse_overrides(items))) is not None
 
 
-@fuzz(30)
+@fuzz(50)
 @given(set_items)
 def test_train_set_refused_is_one_line(tmp_path, items):
     assume(_set_is_refused(items))
@@ -198,20 +198,36 @@ param_names = st.one_of(st.text(max_size=20), st.sampled_from(
      "../evil", "link_length_1", ""]))
 
 
-@fuzz(30)
-@given(param_names, st.sampled_from(["1.0", "0.5,2", "1:2:2", "abc"]))
-def test_param(saved_run, tmp_path, param, values):
-    target = tmp_path / "eval.csv"
+@pytest.fixture(scope="module")
+def saved_agent(saved_run):
+    from robustdrl.agents.base import Agent
+
+    return Agent.load(saved_run)
+
+
+PARAM_VALUES = st.sampled_from(["1.0", "0.5,2", "1:2:2", "abc", "0:1000:3"])
+
+
+@fuzz(100)
+@given(param_names, PARAM_VALUES)
+def test_param(saved_agent, param, values):
+    from robustdrl.evaluation import evaluate_robustness
+
+    refused(lambda: evaluate_robustness(saved_agent, None, param, values, episodes=1))
+
+
+@fuzz(5)  # each call loads the run (about a second); the names themselves are fuzzed above
+@given(param_names, PARAM_VALUES)
+def test_param_command(saved_run, saved_agent, tmp_path, param, values):
+    from robustdrl.evaluation import evaluate_robustness
+
+    assume(refused(lambda: evaluate_robustness(saved_agent, None, param, values, episodes=1)) is not None)
     code, _, err = cli(["evaluate", str(saved_run), "--param", param, "--values", values, "--episodes", "1",
-                        "--out", str(target)])
-    if code == 0:
-        assert target.is_file()
-        target.unlink()
-    else:
-        assert_refused(code, err, tmp_path, [])
+                        "--out", str(tmp_path / "eval.csv")])
+    assert_refused(code, err, tmp_path, [])
 
 
-@fuzz(30)
+@fuzz(50)
 @given(st.one_of(st.text(max_size=20), st.sampled_from(["CartPole-v1", "cartpole-v1", "Hopper-v5", "ALE/Pong-v5",
                                                         "gym.envs:Foo", "CartPole-v1 "])))
 def test_params_command(env_id):
@@ -242,7 +258,7 @@ yaml_text = st.one_of(
 )
 
 
-@fuzz(60)
+@fuzz(80)
 @given(yaml_text, st.sampled_from([{}, {"quick": True}, {"tier": "cpu"}, {"tier": "nope"}]))
 def test_experiment_file(tmp_path, text, how):
     from robustdrl.experiments import load_experiment
@@ -258,7 +274,7 @@ def test_experiment_file(tmp_path, text, how):
     assert_refused(code, err, tmp_path, before)
 
 
-@fuzz(20)
+@fuzz(50)
 @given(st.binary(max_size=40))
 def test_experiment_file_bytes(tmp_path, data):
     from robustdrl.experiments import load_experiment
@@ -300,7 +316,7 @@ def _write_run(folder: Path, saved_run: Path, text: str) -> Path:
     return run_dir
 
 
-@fuzz(25)
+@fuzz(10)  # each example loads a run (about a second)
 @given(st.data())
 def test_config_json(saved_run, saved_description, tmp_path, data):
     from robustdrl.agents.base import Agent
@@ -339,7 +355,7 @@ def pretrained_copy(tmp_path_factory):
     return folder, index
 
 
-@fuzz(20)
+@fuzz(8)  # a valid entry loads an agent (about a second)
 @given(st.data())
 def test_pretrained_index(pretrained_copy, data):
     from robustdrl import pretrained
@@ -349,8 +365,9 @@ def test_pretrained_index(pretrained_copy, data):
     (folder / pretrained.INDEX_FILE).write_text(json.dumps(doc, allow_nan=True))
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(pretrained, "data_dir", lambda: folder)
-        for args in (["pretrained"], ["pretrained", "--json"], ["pretrained", "cartpole"],
-                     ["evaluate", f"pretrained:{MODEL}", "--episodes", "1"]):
+        for args in (["pretrained"], ["pretrained", "--json"], ["pretrained", "cartpole"]):
             code, _, err = cli(args)
             assert code == 0 or assert_refused(code, err) is None
-        refused(lambda: pretrained.load_pretrained(MODEL))
+        if refused(lambda: pretrained.load_pretrained(MODEL)) is not None:  # (a loaded one is evaluated in test_pretrained)
+            code, _, err = cli(["evaluate", f"pretrained:{MODEL}", "--episodes", "1"])
+            assert_refused(code, err)

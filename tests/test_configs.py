@@ -152,3 +152,62 @@ def test_unknown_field_names():
         replace_config(CONFIGS["cartpole"], {"lerning_rate": 1e-3})
     with pytest.raises(InvalidInputError, match="unknown QRDQNConfig field"):
         build_config(QRDQNConfig, {1: 2})
+
+
+# ----------------------------------------------------------------------------------------------
+# What fuzzing the parsers found (tests/test_fuzz.py): each once, as a plain case
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [("0:1:100000000000", "count must be <= 10000"), ("-1e308:1e308:3", "finite"), ("0:5e-324:3", "repeat"),
+     ("1" * 5000, "finite")],
+)
+def test_parse_values_findings(spec, message):
+    from robustdrl.evaluation import parse_values
+
+    with pytest.raises(InvalidInputError, match=message) as info:
+        parse_values(spec)
+    assert len(str(info.value)) < 200
+
+
+def test_set_reads_over_long_and_too_deep_json_as_text():
+    from robustdrl.cli import parse_overrides
+
+    assert parse_overrides(["x=" + "1" * 5000]) == {"x": "1" * 5000}
+    assert parse_overrides(["x=" + "[" * 5000]) == {"x": "[" * 5000}
+    with pytest.raises(InvalidInputError, match="field name before"):
+        parse_overrides(["=1"])
+
+
+@pytest.mark.parametrize("text", ["seeds: [" + "1" * 5000 + "]", "[" * 5000])
+def test_yaml_over_long_integers_and_deep_nesting(tmp_path, text):
+    from robustdrl.experiments import load_experiment
+
+    (tmp_path / "e.yaml").write_text(text)
+    with pytest.raises(InvalidInputError, match="is not valid YAML"):
+        load_experiment(tmp_path / "e.yaml")
+
+
+@pytest.mark.parametrize(
+    "space, message",
+    [({"type": "discrete", "n": 0}, "n must be >= 1"), ({"type": "discrete", "n": 10**30}, "n must be an integer"),
+     ({"type": "discrete", "n": 2.5}, "n must be an integer"), ([], "must be an object"),
+     ({"type": "box", "shape": [0], "low": [], "high": []}, "shape must be"),
+     ({"type": "box", "shape": [2], "low": [1, "a"], "high": [2, 2]}, "low must be a finite number")],
+)
+def test_space_descriptions(space, message):
+    from robustdrl.agents.base import space_from_json
+
+    with pytest.raises(InvalidInputError, match=message):
+        space_from_json(space)
+
+
+def test_seeds_are_32_bit():
+    from robustdrl.configs import check_seed
+
+    assert check_seed(2**32 - 1) == 2**32 - 1
+    for seed in (2**32, -1, True, 1.0):
+        with pytest.raises(InvalidInputError, match=re.escape("seed must be an integer in [0, 2**32)")):
+            check_seed(seed)

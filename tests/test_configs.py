@@ -211,3 +211,9 @@ def test_seeds_are_32_bit():
     for seed in (2**32, -1, True, 1.0):
         with pytest.raises(InvalidInputError, match=re.escape("seed must be an integer in [0, 2**32)")):
             check_seed(seed)
+
+
+@pytest.mark.parametrize("env_id", [":", ":b", "..:x", "a:b:c", "x-v" + "9" * 5000])
+def test_malformed_env_ids(env_id, capsys):
+    assert run(["params", env_id]) == 2
+    assert "malformed env id" in one_line_error(capsys)

@@ -16,12 +16,14 @@ JAX-native environments.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from robustdrl.configs import show
 from robustdrl.envs.params import (
     CLASSIC_FAMILIES,
     NO_PARAMS,
@@ -141,9 +143,18 @@ class PerturbableEnv(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
+# Gymnasium's id grammar, [module:][namespace/]name[-vN]. Other strings make gym.make fail with
+# something other than its own errors (an empty or relative module name, a 5000-digit version).
+_ENV_ID = re.compile(r"(?:[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*:)?(?:[\w.-]+/)?[\w.-]+")
+_LONG_VERSION = re.compile(r"-v\d{10,}$")
+
+
 def _make_gym_env(env_id: str) -> gym.Env:
     if not isinstance(env_id, str) or not env_id:
-        raise InvalidInputError(f"env id must be a non-empty string, got {env_id!r}")
+        raise InvalidInputError(f"env id must be a non-empty string, got {show(env_id)}")
+    if not _ENV_ID.fullmatch(env_id) or _LONG_VERSION.search(env_id):
+        raise InvalidInputError(f"malformed env id {show(env_id)}: expected [module:][namespace/]name[-vN], "
+                                "e.g. CartPole-v1, Acrobot-v1, Pendulum-v1, Hopper-v5")
     try:
         return gym.make(env_id)
     except gym.error.Error as exc:

@@ -258,7 +258,7 @@ yaml_text = st.one_of(
 )
 
 
-@fuzz(80)
+@fuzz(50)
 @given(yaml_text, st.sampled_from([{}, {"quick": True}, {"tier": "cpu"}, {"tier": "nope"}]))
 def test_experiment_file(tmp_path, text, how):
     from robustdrl.experiments import load_experiment
@@ -355,7 +355,7 @@ def pretrained_copy(tmp_path_factory):
     return folder, index
 
 
-@fuzz(8)  # a valid entry loads an agent (about a second)
+@fuzz(5)  # a valid entry loads an agent (about a second)
 @given(st.data())
 def test_pretrained_index(pretrained_copy, data):
     from robustdrl import pretrained

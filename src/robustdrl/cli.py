@@ -17,6 +17,7 @@ from typing import Annotated, Any
 import typer
 
 from robustdrl.checkpoint import CHECKPOINT_FILE
+from robustdrl.configs import INT_LIMIT, show
 from robustdrl.errors import InvalidInputError
 
 app = typer.Typer(
@@ -38,11 +39,13 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     overrides: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
-            fail(f"--set expects key=value, got {item!r}")
+            fail(f"--set expects key=value, got {show(item)}")
         key, raw = item.split("=", 1)
+        if not key.strip():
+            fail(f"--set expects key=value with a field name before '=', got {show(item)}")
         try:
             value = json.loads(raw)
-        except json.JSONDecodeError:
+        except (ValueError, RecursionError):  # not JSON, too long an integer or too deep: the text as given
             value = raw
         overrides[key.strip()] = value
     return overrides
@@ -122,8 +125,8 @@ def train(
 def _check_train_args(steps: int, seed: int, checkpoint_every: int, out: Path, overwrite: bool) -> None:
     from robustdrl import runs
 
-    if steps <= 0:
-        fail(f"--steps must be > 0, got {steps}")
+    if not 0 < steps < INT_LIMIT:
+        fail(f"--steps must be > 0 and < 2**31, got {steps}")
     if seed < 0:
         fail(f"--seed must be >= 0, got {seed}")
     if checkpoint_every < 0:
@@ -477,7 +480,8 @@ def run(argv: list[str] | None = None) -> int:
         if isinstance(code, int):
             return code
     except InvalidInputError as exc:
-        typer.echo(f"error: {exc}", err=True)
+        # One line whatever the message quotes (a key or file name may hold a newline).
+        typer.echo(f"error: {' '.join(str(exc).split())}", err=True)
         return 2
     except typer.Exit as exc:
         return exc.exit_code

@@ -20,11 +20,15 @@ import numpy as np
 from robustdrl import runs
 from robustdrl.checkpoint import CHECKPOINT_FILE, CheckpointError
 from robustdrl.configs import (
+    build_config,
     check_alpha,
     check_penalize,
+    check_seed,
+    check_value,
     config_to_dict,
     replace_config,
     resolve_named_config,
+    show,
 )
 from robustdrl.errors import InvalidInputError, RunFolderError
 from robustdrl.replay import ReplayBuffer, replay_add, replay_init, transitions_from_numpy
@@ -93,18 +97,34 @@ def space_to_json(space: gym.Space) -> dict[str, Any]:
     raise InvalidInputError(f"unsupported space {space}; robustdrl supports Discrete and Box")
 
 
-def space_from_json(data: dict[str, Any]) -> gym.Space:
-    try:
-        if data["type"] == "discrete":
-            return gym.spaces.Discrete(int(data["n"]))
-        if data["type"] == "box":
-            shape = tuple(int(x) for x in data["shape"])
-            low = np.array([-np.inf if x is None else x for x in data["low"]], np.float32).reshape(shape)
-            high = np.array([np.inf if x is None else x for x in data["high"]], np.float32).reshape(shape)
-            return gym.spaces.Box(low, high, shape, np.float32)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RunFolderError(f"config.json has a malformed space description ({exc})") from None
-    raise RunFolderError(f"config.json has an unknown space type {data.get('type')!r}")
+MAX_SPACE_SIZE = 2**20  # elements of an observation or action box
+
+
+def space_from_json(data: Any, name: str = "space") -> gym.Space:
+    """The space a :func:`space_to_json` dict describes; every value checked."""
+    if not isinstance(data, dict) or data.get("type") not in ("discrete", "box"):
+        raise InvalidInputError(f"{name} must be an object with type discrete or box, got {show(data)}")
+    if data["type"] == "discrete":
+        n = check_value(f"{name}.n", data.get("n"), int)
+        if n < 1:
+            raise InvalidInputError(f"{name}.n must be >= 1, got {n}")
+        return gym.spaces.Discrete(n)
+    shape = check_value(f"{name}.shape", data.get("shape"), tuple[int, ...])
+    if not shape or min(shape) < 1 or math.prod(shape) > MAX_SPACE_SIZE:
+        raise InvalidInputError(f"{name}.shape must be a non-empty list of sizes >= 1 with at most "
+                                f"{MAX_SPACE_SIZE} elements in all, got {list(shape)}")
+    low, high = (_bounds(data.get(key), math.prod(shape), f"{name}.{key}", sign) for key, sign in (("low", -1), ("high", 1)))
+    if np.any(low > high):
+        raise InvalidInputError(f"{name}: every low bound must be <= its high bound")
+    return gym.spaces.Box(low.reshape(shape), high.reshape(shape), shape, np.float32)
+
+
+def _bounds(values: Any, size: int, name: str, sign: int) -> np.ndarray:
+    """A box's bounds from JSON: ``size`` numbers, null for an infinite bound."""
+    if not isinstance(values, list) or len(values) != size:
+        raise InvalidInputError(f"{name} must be a list of {size} numbers or nulls, got {show(values)}")
+    bounds = [sign * math.inf if v is None else check_value(name, v, float) for v in values]
+    return np.array(bounds, np.float32)
 
 
 def resolve_env(env: str | gym.Env, env_params: dict[str, Any] | None = None) -> tuple[gym.Env, str | None]:
@@ -148,9 +168,7 @@ class Agent:
     ) -> None:
         self.alpha = check_alpha(alpha)
         self.penalize = check_penalize(penalize)
-        if not isinstance(seed, int | np.integer) or isinstance(seed, bool) or seed < 0:
-            raise InvalidInputError(f"seed must be an integer >= 0, got {seed!r}")
-        self.seed = int(seed)
+        self.seed = check_seed(seed)
         self.env_params = dict(env_params or {})
         if env is not None:
             self.env, self.env_id = resolve_env(env, self.env_params)
@@ -249,39 +267,46 @@ class Agent:
         if str(path).startswith(PREFIX):
             return load_pretrained(str(path), env=env)
         info = runs.read_run_config(path)
-        agent = cls.from_description(info, env=env, source=str(path))
+        agent = cls.from_description(info, env=env, source=str(Path(path) / runs.CONFIG_FILE))
         agent.state = runs.load_pytree(Path(path) / runs.MODEL_FILE, agent.state)
         return agent
 
     @classmethod
     def from_description(cls, info: dict[str, Any], env: str | gym.Env | None = None,
                          source: str = "config.json") -> Agent:
-        """A freshly initialised agent built from a :meth:`describe` dict (weights not loaded)."""
-        path = source
+        """A freshly initialised agent built from a :meth:`describe` dict (weights not loaded).
+
+        Every value is checked (config fields against their declared types, the run's own fields
+        here); a bad one raises :class:`RunFolderError` naming ``source`` and the field."""
+        try:
+            return cls._from_checked_description(check_description(info), env)
+        except RunFolderError:
+            raise
+        except InvalidInputError as exc:
+            raise RunFolderError(f"{source}: {exc}") from None
+
+    @classmethod
+    def _from_checked_description(cls, info: dict[str, Any], env: str | gym.Env | None) -> Agent:
         algo = info["algo"]
         agent_cls = cls if getattr(cls, "algo", None) == algo else agent_class(algo)
-        config_fields = info["config"]
-        if not isinstance(config_fields, dict):
-            raise RunFolderError(f"{path}/config.json: 'config' must be an object")
-        try:
-            config = agent_cls.config_class(**{k: tuple(v) if isinstance(v, list) else v for k, v in config_fields.items()})
-        except TypeError as exc:
-            raise RunFolderError(f"{path}/config.json: config does not match {agent_cls.config_class.__name__} ({exc})") from None
+        if not isinstance(info["config"], dict):
+            raise InvalidInputError("'config' must be an object")
+        config = build_config(agent_cls.config_class, info["config"])
         agent = agent_cls(
             env,
             alpha=info.get("alpha", 0.0),
             penalize=info.get("penalize", "both"),
-            seed=int(info.get("seed", 0)),
+            seed=info.get("seed", 0),
             config=config,
-            observation_space=space_from_json(info["observation_space"]),
-            action_space=space_from_json(info["action_space"]),
+            observation_space=space_from_json(info["observation_space"], "observation_space"),
+            action_space=space_from_json(info["action_space"], "action_space"),
             env_params=dict(info.get("env_params") or {}),  # an env built from its id gets the run's physics
         )
         if env is None:
             agent.env_id = info.get("env_id")
         agent.env_params = dict(info.get("env_params") or {})
         agent.config_name = info.get("config_name", "custom")
-        agent.num_timesteps = int(info.get("num_timesteps", 0))
+        agent.num_timesteps = info.get("num_timesteps", 0)
         return agent
 
     # -- checkpoints -------------------------------------------------------------------------------
@@ -366,6 +391,29 @@ class Agent:
         if env_id is None:
             raise InvalidInputError("evaluate needs an env id: this agent was built from an unregistered env instance")
         return evaluate_policy(self, env_id, episodes=episodes, seed=seed, env_params=self.env_params)
+
+
+# The run's own fields of a description (the config's fields are checked by its class).
+DESCRIPTION_FIELDS: dict[str, Any] = {
+    "algo": str, "seed": int, "num_timesteps": int, "env_id": str | None, "config_name": str,
+}
+
+
+def check_description(info: Any) -> dict[str, Any]:
+    """A :meth:`Agent.describe` dict with the run's own fields type-checked."""
+    if not isinstance(info, dict):
+        raise InvalidInputError("the run description must be an object")
+    for key in ("algo", "config", "observation_space", "action_space"):
+        if key not in info:
+            raise InvalidInputError(f"the run description lacks {key!r}")
+    checked = {k: check_value(k, info[k], hint) for k, hint in DESCRIPTION_FIELDS.items() if k in info}
+    for key in ("seed", "num_timesteps"):
+        if checked.get(key, 0) < 0:
+            raise InvalidInputError(f"{key} must be >= 0, got {checked[key]}")
+    params = info.get("env_params") or {}
+    if not isinstance(params, dict) or not all(isinstance(k, str) for k in params):
+        raise InvalidInputError(f"env_params must be an object of parameter names to numbers, got {show(params)}")
+    return {**info, **checked, "env_params": {k: check_value(f"env_params.{k}", v, float) for k, v in params.items()}}
 
 
 def agent_class(algo: str) -> type[Agent]:

@@ -184,7 +184,7 @@ def test_mujoco_mass_changes_the_simulated_motion():
 
 def test_mujoco_param_names():
     names = [spec.name for spec in param_specs("Hopper-v5")]
-    assert names == ["mass_scale", "friction_scale", "torso_mass_scale", "thigh_mass_scale", "leg_mass_scale", "foot_mass_scale"]
+    assert names == ["mass_scale", "friction_scale", "floor_friction_scale", "torso_mass_scale", "thigh_mass_scale", "leg_mass_scale", "foot_mass_scale"]
     assert all(spec.default == 1.0 for spec in param_specs("Walker2d-v5"))
     assert "bthigh_mass_scale" in [spec.name for spec in param_specs("HalfCheetah-v5")]
 

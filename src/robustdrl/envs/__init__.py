@@ -59,6 +59,7 @@ class _MujocoPhysics:
         self.nominal_body_mass = self.model.body_mass.copy()
         self.nominal_geom_friction = self.model.geom_friction.copy()
         self.nominal_pair_friction = self.model.pair_friction.copy()
+        self.floor_geoms = self.model.geom_bodyid == 0  # the world body's geoms: the floor
         # Bodies with a name (the world body is massless and has no parameter of its own).
         self.body_names = {
             i: self.model.body(i).name for i in range(1, self.model.nbody) if self.model.body(i).name
@@ -72,7 +73,9 @@ class _MujocoPhysics:
         for index, name in self.body_names.items():
             scale[index] *= values[body_mass_scale_name(name)]
         self.model.body_mass[:] = self.nominal_body_mass * scale
-        self.model.geom_friction[:] = self.nominal_geom_friction * values["friction_scale"]
+        geom_scale = np.where(self.floor_geoms, values["friction_scale"] * values["floor_friction_scale"],
+                              values["friction_scale"])
+        self.model.geom_friction[:] = self.nominal_geom_friction * geom_scale[:, None]
         self.model.pair_friction[:] = self.nominal_pair_friction * values["friction_scale"]
         self._mujoco.mj_setConst(self.model, self._scratch)
 

@@ -211,6 +211,8 @@ MUJOCO_GLOBAL_SPECS = (
               "every body's mass times this factor (the paper's relative mass)", positive=True),
     ParamSpec("friction_scale", 1.0, 0.0, 100.0, "x nominal",
               "every geom's friction coefficients (sliding, torsional, rolling) times this factor"),
+    ParamSpec("floor_friction_scale", 1.0, 0.0, 100.0, "x nominal",
+              "friction of the world body's geoms (the floor) times this factor (on top of friction_scale)"),
 )
 
 def body_mass_scale_name(body_name: str) -> str:
@@ -257,7 +259,109 @@ def nominal_value(env_id: str, param: str) -> float | None:
     return None
 
 
+# ----------------------------------------------------------------------------------------------
+# Named uncertainty sets
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class UncertaintySet:
+    """A named box of physics parameters: ``bounds`` holds (parameter, low, high) in robustdrl's
+    names and units; ``env`` is the family key (:func:`base_env_name`) it belongs to."""
+
+    name: str
+    env: str
+    bounds: tuple[tuple[str, float, float], ...]
+    source: str
+
+    @property
+    def names(self) -> list[str]:
+        return [name for name, _, _ in self.bounds]
+
+    def grid(self, points: int = 10) -> dict[str, list[float]]:
+        """``points`` evenly spaced values per dimension, ends included (RRLS's 10 by default)."""
+        import numpy as np
+
+        if isinstance(points, bool) or not isinstance(points, numbers.Integral) or points < 2:
+            raise InvalidInputError(f"grid points per dimension must be an integer >= 2, got {points!r}")
+        return {name: [float(f"{v:.12g}") for v in np.linspace(low, high, int(points))]
+                for name, low, high in self.bounds}
+
+    def check(self, family: ParamFamily, env_id: str) -> None:
+        """Every parameter exists on the env and both bounds lie inside its valid range."""
+        if base_env_name(env_id) != self.env:
+            raise InvalidInputError(f"uncertainty set {self.name!r} is for {self.env}, not {env_id}")
+        for name, low, high in self.bounds:
+            if family.spec(name) is None:
+                raise InvalidInputError(f"uncertainty set {self.name!r}: {env_id} has no parameter {name!r}; "
+                                        f"valid: {family.valid_text()}")
+            family.validate({name: low}, env_id)
+            family.validate({name: high}, env_id)
+            if not low < high:
+                raise InvalidInputError(f"uncertainty set {self.name!r}: {name} bounds [{low:g}, {high:g}] are empty")
+
+
+# M2TD3 (Tanabe et al., 2022) sets as RRLS ships them (rrls/envs/*.py): the masses there are
+# absolute (kg) and "worldfriction" the floor's sliding coefficient (HalfCheetah: every geom's).
+# robustdrl's MuJoCo parameters are factors of the as-built (v5) model, so each bound is divided by
+# the nominal value below; every contact here is condim 3 (or 1), which reads only the sliding
+# coefficient, so scaling all three coefficients is the same physics.
+NOMINAL_MASS_KG = {
+    "Hopper": {"torso": 3.6651914291880923, "thigh": 4.057890510886818},
+    "Walker2d": {"torso": 3.6651914291880923, "thigh": 4.057890510886818},
+    "HalfCheetah": {"torso": 6.25020920502092, "bthigh": 1.5435146443514645},
+}
+NOMINAL_FLOOR_FRICTION = {"Hopper": 1.0, "Walker2d": 0.7, "HalfCheetah": 0.4}
+RRLS_SOURCE = "M2TD3 / RRLS"
+
+
+def _rrls_sets(env: str, friction_param: str, friction: tuple[float, float],
+               masses: list[tuple[str, float, float]]) -> list[UncertaintySet]:
+    """RRLS's 1-, 2- and 3-d sets of one env: world friction, then the masses in order."""
+    nominal = NOMINAL_FLOOR_FRICTION[env]
+    bounds = [(friction_param, friction[0] / nominal, friction[1] / nominal)]
+    bounds += [(body_mass_scale_name(body), low / NOMINAL_MASS_KG[env][body], high / NOMINAL_MASS_KG[env][body])
+               for body, low, high in masses]
+    rounded = [(name, float(f"{low:.6g}"), float(f"{high:.6g}")) for name, low, high in bounds]
+    return [UncertaintySet(f"{env.lower()}-{d}d", env, tuple(rounded[:d]), RRLS_SOURCE) for d in (1, 2, 3)]
+
+
+def _all_sets() -> dict[str, UncertaintySet]:
+    sets = [
+        *_rrls_sets("Hopper", "floor_friction_scale", (0.1, 3.0), [("torso", 0.1, 3.0), ("thigh", 0.1, 4.0)]),
+        *_rrls_sets("Walker2d", "floor_friction_scale", (0.1, 4.0), [("torso", 0.1, 5.0), ("thigh", 0.1, 6.0)]),
+        UncertaintySet("halfcheetah-1d", "HalfCheetah", (("friction_scale", 0.25, 7.5),), RRLS_SOURCE),
+        *_rrls_sets("HalfCheetah", "friction_scale", (0.1, 4.0), [("torso", 0.1, 7.0), ("bthigh", 0.1, 3.0)])[1:],
+        UncertaintySet("cartpole-2d", "CartPole", (("pole_length", 0.5, 2.0), ("pole_mass", 0.05, 0.5)),
+                       "robustdrl: the paper's pole-length range x pole mass 0.5-5x nominal"),
+        UncertaintySet("acrobot-2d", "Acrobot", (("link_length_1", 0.5, 2.0), ("link_mass_1", 0.5, 2.0)),
+                       "robustdrl: the paper's link-length range x link 1 mass 0.5-2x nominal"),
+    ]
+    return {s.name: s for s in sets}
+
+
+UNCERTAINTY_SETS: dict[str, UncertaintySet] = _all_sets()
+
+
+def uncertainty_sets(env_id: str) -> list[UncertaintySet]:
+    """The named sets of ``env_id``'s family (none for envs without any)."""
+    return [s for s in UNCERTAINTY_SETS.values() if s.env == base_env_name(str(env_id))]
+
+
+def get_uncertainty_set(name: str, env_id: str | None = None) -> UncertaintySet:
+    """The set called ``name`` (for ``env_id``'s family, when given), or a one-line error listing the names."""
+    found = UNCERTAINTY_SETS.get(name) if isinstance(name, str) else None
+    if found is None:
+        choices = uncertainty_sets(env_id) if env_id else list(UNCERTAINTY_SETS.values())
+        listed = ", ".join(s.name for s in choices) or "none"
+        raise InvalidInputError(f"unknown uncertainty set {name!r}{f' for {env_id}' if env_id else ''}; known: {listed}")
+    if env_id is not None and found.env != base_env_name(env_id):
+        raise InvalidInputError(f"uncertainty set {name!r} is for {found.env}, not {env_id}; "
+                                f"{env_id}'s: {', '.join(s.name for s in uncertainty_sets(env_id)) or 'none'}")
+    return found
+
+
 __all__ = [
-    "ACROBOT", "CARTPOLE", "CLASSIC_FAMILIES", "MUJOCO_GLOBAL_SPECS", "NO_PARAMS", "PENDULUM",
+    "ACROBOT", "UNCERTAINTY_SETS", "UncertaintySet", "get_uncertainty_set", "uncertainty_sets", "CARTPOLE", "CLASSIC_FAMILIES", "MUJOCO_GLOBAL_SPECS", "NO_PARAMS", "PENDULUM",
     "ParamFamily", "ParamSpec", "base_env_name", "body_mass_scale_name", "mujoco_family", "nominal_value",
 ]

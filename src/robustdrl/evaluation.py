@@ -16,9 +16,10 @@ states, and the same call gives the same table.
 
 from __future__ import annotations
 
+import itertools
 import math
 import numbers
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -188,47 +189,72 @@ def parse_values(spec: str) -> list[float]:
     return _check_values(values, repr(spec))
 
 
-def evaluate_robustness(policy: Any, env_id: str | None, param: str, values: Sequence[float] | str,
-                        episodes: int = 20, seed: int = 0,
-                        env_params: dict[str, Any] | None = None) -> pd.DataFrame:
-    """The paper's test protocol: ``episodes`` episodes at every value of ``param``.
+def parse_param_specs(items: Sequence[str]) -> dict[str, list[float]]:
+    """``["NAME=VALUES", ...]`` (VALUES as :func:`parse_values`) as ordered axes; a name given twice is an error."""
+    axes: dict[str, list[float]] = {}
+    for item in items:
+        if not isinstance(item, str) or "=" not in item:
+            raise InvalidInputError(f"--param expects NAME=VALUES (e.g. pole_length=0.5:2.0:16), got {item!r}")
+        name, spec = (part.strip() for part in item.split("=", 1))
+        if not name:
+            raise InvalidInputError(f"--param {item!r} names no parameter; expected NAME=VALUES")
+        if name in axes:
+            raise InvalidInputError(f"parameter {name} is given twice; give each parameter once")
+        axes[name] = parse_values(spec)
+    return axes
 
-    Args:
-      policy: an agent, a run folder, an object with SB3's ``.predict`` or a callable ``obs -> action``.
-      env_id: the env to test on; ``None`` means the agent's own env.
-      param: the physics parameter to vary (see :func:`robustdrl.envs.param_specs`).
-      values: the grid, a sequence of numbers or a string for :func:`parse_values`.
-      episodes: episodes per value; episode ``i`` is reset with seed ``seed + i`` at every value.
-      env_params: the other parameters, held fixed over the grid; by default the agent's training
-        params (nominal physics for other policies).
 
-    Returns one row per episode: ``env, algo, alpha, penalize, seed, param, value, episode, return,
-    length``. ``algo, alpha, penalize, seed`` describe the run (``seed`` is its training seed) and are
-    missing (NaN) for policies that are not ours. Every input is checked before any episode runs.
-    """
+def _check_axes(param: str | Mapping[str, Any], values: Sequence[float] | str | None) -> dict[str, list[float]]:
+    """One parameter with its values, or a mapping parameter -> values, as checked ordered axes."""
+    if isinstance(param, Mapping):
+        if values is not None:
+            raise InvalidInputError("give the values inside the parameter mapping, not as values=")
+        if not param:
+            raise InvalidInputError("the parameter mapping is empty; name at least one parameter")
+        raw = dict(param)
+    else:
+        if values is None:
+            raise InvalidInputError(f"param {param!r} needs values")
+        raw = {param: values}
+    axes = {}
+    for name, grid in raw.items():
+        if not isinstance(name, str) or not name:
+            raise InvalidInputError(f"param must be a parameter name, got {name!r}")
+        axes[name] = parse_values(grid) if isinstance(grid, str) else _check_values(list(grid), f"of {name}")
+    return axes
+
+
+def grid_points(axes: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:
+    """The product of the axes, the first parameter varying slowest."""
+    names = list(axes)
+    return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*(axes[n] for n in names))]
+
+
+def _resolve_policy(policy: Any, env_id: str | None, env_params: dict[str, Any] | None
+                    ) -> tuple[Any, str, dict[str, Any]]:
+    """A loaded policy, its env id (the agent's by default) and the fixed params (its training ones)."""
     from robustdrl.agents.base import Agent
-    from robustdrl.envs import make_env
 
-    _check_episodes_and_seed(episodes, seed)
-    grid = parse_values(values) if isinstance(values, str) else _check_values(list(values), "given")
-    if not isinstance(param, str) or not param:
-        raise InvalidInputError(f"param must be a parameter name, got {param!r}")
     if isinstance(policy, str | Path):
         policy = Agent.load(policy)
     if isinstance(policy, Agent):
-        if env_id is None:
-            env_id = policy.env_id
-        if env_params is None:
-            env_params = policy.env_params
+        env_id = policy.env_id if env_id is None else env_id
+        env_params = policy.env_params if env_params is None else env_params
     if env_id is None:
         raise InvalidInputError("evaluate_robustness needs an env id (the policy records none)")
-    batch_policy, meta = as_batch_policy(policy)
-    fixed = {k: v for k, v in dict(env_params or {}).items() if k != param}
+    return policy, env_id, dict(env_params or {})
 
-    probe = make_env(env_id, **fixed)  # checks the id and the fixed params
+
+def check_physics(policy: Any, env_id: str, fixed: Mapping[str, Any], axes: Mapping[str, Sequence[float]]) -> None:
+    """The env id, the fixed params and every value of every axis, before any episode runs."""
+    from robustdrl.agents.base import Agent
+    from robustdrl.envs import make_env
+
+    probe = make_env(env_id, **fixed)
     try:
-        for value in grid:
-            probe.family.validate({param: value}, env_id)
+        for name, grid in axes.items():
+            for value in grid:
+                probe.family.validate({name: value}, env_id)
         if isinstance(policy, Agent) and tuple(probe.observation_space.shape) != tuple(policy.obs_shape):
             raise InvalidInputError(
                 f"the policy expects observations of shape {tuple(policy.obs_shape)}, {env_id} gives {probe.observation_space.shape}"
@@ -236,31 +262,109 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str, values: Seq
     finally:
         probe.close()
 
-    envs: list[gym.Env] = []
-    try:
-        for value in grid:
-            for _ in range(episodes):
-                envs.append(make_env(env_id, **fixed, **{param: value}))
-        seeds = [seed + i for _ in grid for i in range(episodes)]
-        returns, lengths = _run_envs(batch_policy, envs, seeds)
-    finally:
-        for env in envs:
-            env.close()
 
-    n = len(envs)
-    table = pd.DataFrame({
+BACKENDS = ("gymnasium", "jax", "auto")
+
+
+def uses_jax(policy: Any, env_id: str, backend: str) -> bool:
+    """Whether episodes run JAX-native: ``jax`` demands it, ``auto`` takes it for our agents on native envs."""
+    from robustdrl.agents.base import Agent
+    from robustdrl.envs.native import is_native
+    from robustdrl.fastpath import FAST_ALGOS
+
+    if backend not in BACKENDS:
+        raise InvalidInputError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
+    possible = isinstance(policy, Agent) and policy.algo in FAST_ALGOS and is_native(env_id)
+    if backend == "jax" and not possible:
+        raise InvalidInputError(f"backend jax needs one of our agents ({', '.join(FAST_ALGOS)}) on a JAX-native env; "
+                                f"got {type(policy).__name__} on {env_id}")
+    return possible and backend != "gymnasium"
+
+
+MAX_BATCH_ENVS = 4096  # Gymnasium envs alive at once (MuJoCo envs hold their own model and data)
+
+
+def episode_returns(policy: Any, env_id: str, points: Sequence[Mapping[str, float]], seeds: Sequence[int],
+                    fixed: Mapping[str, Any] | None = None, backend: str = "gymnasium") -> tuple[np.ndarray, np.ndarray]:
+    """Returns and lengths, shape (points, seeds): one episode per (physics point, episode seed).
+
+    The same seeds at every point (common random numbers). On the Gymnasium backend episode ``j``
+    is reset with ``seeds[j]``; on the JAX-native one with ``PRNGKey(seeds[j])``.
+    """
+    from robustdrl.envs import make_env
+
+    fixed = {k: v for k, v in dict(fixed or {}).items()}
+    if uses_jax(policy, env_id, backend):
+        from robustdrl.fastpath import evaluate_points
+
+        return evaluate_points(policy, [{**fixed, **p} for p in points], seeds)
+    batch_policy, _ = as_batch_policy(policy)
+    pairs = [(p, s) for p in points for s in seeds]
+    returns, lengths = np.zeros(len(pairs)), np.zeros(len(pairs), np.int64)
+    for lo in range(0, len(pairs), MAX_BATCH_ENVS):
+        chunk = pairs[lo:lo + MAX_BATCH_ENVS]
+        fns = [lambda p=p: make_env(env_id, **{**fixed, **p}) for p, _ in chunk]
+        returns[lo:lo + len(chunk)], lengths[lo:lo + len(chunk)] = run_episodes(batch_policy, fns, [s for _, s in chunk])
+    return returns.reshape(len(points), len(seeds)), lengths.reshape(len(points), len(seeds))
+
+
+def _result_table(env_id: str, meta: dict[str, Any], axes: Mapping[str, Sequence[float]],
+                  returns: np.ndarray, lengths: np.ndarray) -> pd.DataFrame:
+    """The tidy table: ``param, value`` for one axis (the paper's grid), one column per parameter otherwise."""
+    points, episodes = returns.shape
+    n = points * episodes
+    columns: dict[str, Any] = {
         "env": [env_id] * n,
         "algo": [meta.get("algo")] * n,
         "alpha": np.full(n, meta.get("alpha", np.nan), np.float64),
         "penalize": [meta.get("penalize")] * n,
         "seed": np.full(n, meta["seed"], np.int64) if "seed" in meta else np.full(n, np.nan),
-        "param": [param] * n,
-        "value": np.repeat(np.asarray(grid, np.float64), episodes),
-        "episode": np.tile(np.arange(episodes, dtype=np.int64), len(grid)),
-        "return": returns,
-        "length": lengths,
-    })
-    return table[RESULT_COLUMNS]
+        "param": [",".join(axes)] * n,
+    }
+    if len(axes) == 1:
+        columns["value"] = np.repeat(np.asarray(next(iter(axes.values())), np.float64), episodes)
+    else:
+        for name, column in zip(axes, zip(*(p.values() for p in grid_points(axes)), strict=True), strict=True):
+            columns[name] = np.repeat(np.asarray(column, np.float64), episodes)
+    columns["episode"] = np.tile(np.arange(episodes, dtype=np.int64), points)
+    columns["return"] = returns.reshape(-1)
+    columns["length"] = lengths.reshape(-1)
+    return pd.DataFrame(columns)
+
+
+def evaluate_robustness(policy: Any, env_id: str | None, param: str | Mapping[str, Any],
+                        values: Sequence[float] | str | None = None, episodes: int = 20, seed: int = 0,
+                        env_params: dict[str, Any] | None = None, backend: str = "gymnasium") -> pd.DataFrame:
+    """The paper's test protocol: ``episodes`` episodes at every value of ``param`` — or at every
+    point of the product of several parameters' values.
+
+    Args:
+      policy: an agent, a run folder, an object with SB3's ``.predict`` or a callable ``obs -> action``.
+      env_id: the env to test on; ``None`` means the agent's own env.
+      param: the physics parameter to vary (see :func:`robustdrl.envs.param_specs`), or a mapping
+        ``{parameter: values}`` whose product is evaluated (the first parameter varies slowest).
+      values: the grid of ``param``, a sequence of numbers or a string for :func:`parse_values`
+        (with a mapping, each value list sits in the mapping).
+      episodes: episodes per point; episode ``i`` is reset with seed ``seed + i`` at every point.
+      env_params: the other parameters, held fixed over the grid; by default the agent's training
+        params (nominal physics for other policies).
+      backend: ``gymnasium`` (the reference), ``jax`` (JAX-native envs, our agents) or ``auto``.
+
+    Returns one row per episode: ``env, algo, alpha, penalize, seed, param, value, episode, return,
+    length`` for one parameter; for several, ``param`` holds their names joined by commas and
+    ``value`` gives way to one column per parameter. ``algo, alpha, penalize, seed`` describe the
+    run (``seed`` is its training seed) and are missing (NaN) for policies that are not ours. Every
+    input is checked before any episode runs.
+    """
+    _check_episodes_and_seed(episodes, seed)
+    axes = _check_axes(param, values)
+    policy, env_id, env_params = _resolve_policy(policy, env_id, env_params)
+    fixed = {k: v for k, v in env_params.items() if k not in axes}
+    check_physics(policy, env_id, fixed, axes)
+    _, meta = as_batch_policy(policy)
+    seeds = [seed + i for i in range(episodes)]
+    returns, lengths = episode_returns(policy, env_id, grid_points(axes), seeds, fixed, backend)
+    return _result_table(env_id, meta, axes, returns, lengths)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -290,6 +394,17 @@ def _bootstrap_ci(returns: np.ndarray, confidence: float, n_resamples: int, rng:
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
+def coordinate_columns(table: pd.DataFrame) -> list[str]:
+    """Where a table's physics points live: ``value`` (one parameter), else one column per parameter
+    named in ``param`` (comma-joined names), in order of first appearance."""
+    if "value" in table.columns or "param" not in table.columns:
+        return ["value"]
+    names: list[str] = []
+    for joined in pd.unique(table["param"].astype(str)):
+        names += [n for n in joined.split(",") if n not in names]
+    return names
+
+
 def summarize(table: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 2000, seed: int = 0) -> pd.DataFrame:
     """Per (env, algo, alpha, penalize, param, value): episodes, mean, std, CI of the mean, IQM, normalized mean.
 
@@ -302,14 +417,15 @@ def summarize(table: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 
     """
     from scipy import stats
 
-    _require_columns(table, POINT_KEYS + ["return"])
+    point_keys = [*CURVE_KEYS, *coordinate_columns(table)]
+    _require_columns(table, point_keys + ["return"])
     rng = np.random.default_rng(seed)
     rows = []
-    for key, group in table.groupby(POINT_KEYS, dropna=False, sort=True):
+    for key, group in table.groupby(point_keys, dropna=False, sort=True):
         returns = group["return"].to_numpy(np.float64)
         ci_low, ci_high = _bootstrap_ci(returns, confidence, n_resamples, rng)
         rows.append({
-            **dict(zip(POINT_KEYS, key, strict=True)),
+            **dict(zip(point_keys, key, strict=True)),
             "episodes": len(returns),
             "mean": float(returns.mean()),
             "std": float(returns.std(ddof=1)) if len(returns) > 1 else math.nan,
@@ -325,9 +441,14 @@ def summarize(table: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 
 
 def summarize_curves(table: pd.DataFrame) -> pd.DataFrame:
     """Per curve (env, algo, alpha, penalize, param): the worst and best mean over the grid and where,
-    and the mean over the grid (every value weighted equally) — the paper's robustness in one number."""
-    _require_columns(table, POINT_KEYS + ["return"])
-    means = table.groupby(POINT_KEYS, dropna=False, sort=True)["return"].mean().reset_index(name="mean")
+    and the mean over the grid (every point weighted equally) — the paper's robustness in one number.
+
+    Where is ``worst_value``/``best_value`` for one parameter, ``worst_NAME``/``best_NAME`` per
+    parameter for several.
+    """
+    coords = coordinate_columns(table)
+    _require_columns(table, [*CURVE_KEYS, *coords, "return"])
+    means = table.groupby([*CURVE_KEYS, *coords], dropna=False, sort=True)["return"].mean().reset_index(name="mean")
     rows = []
     for key, curve in means.groupby(CURVE_KEYS, dropna=False, sort=True):
         worst = curve.loc[curve["mean"].idxmin()]
@@ -336,15 +457,16 @@ def summarize_curves(table: pd.DataFrame) -> pd.DataFrame:
             **dict(zip(CURVE_KEYS, key, strict=True)),
             "values": len(curve),
             "worst_mean": float(worst["mean"]),
-            "worst_value": float(worst["value"]),
+            **{f"worst_{c}": float(worst[c]) for c in coords},
             "mean_over_grid": float(curve["mean"].mean()),
             "best_mean": float(best["mean"]),
-            "best_value": float(best["value"]),
+            **{f"best_{c}": float(best[c]) for c in coords},
         })
     return pd.DataFrame(rows)
 
 
 __all__ = [
-    "RESULT_COLUMNS", "as_batch_policy", "evaluate_policy", "evaluate_robustness", "parse_values", "run_episodes",
-    "summarize", "summarize_curves",
+    "RESULT_COLUMNS", "as_batch_policy", "coordinate_columns", "episode_returns", "evaluate_policy",
+    "evaluate_robustness", "grid_points", "parse_param_specs", "parse_values", "run_episodes", "summarize",
+    "summarize_curves",
 ]

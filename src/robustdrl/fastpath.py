@@ -419,6 +419,47 @@ def train_many(
                        np.asarray(returns, np.float64), np.asarray(episodes))
 
 
+def _episode_fn(env: NativeEnv, policy: Callable[[Any, jax.Array], jax.Array]):
+    """(agent state, physics, reset key) -> (return, length) of one whole episode, as a scan."""
+    def one_episode(state, phys, key):
+        env_state, obs = env.reset(key, phys)
+
+        def body(carry, _):
+            env_state, obs, done, total, length = carry
+            env_state, obs, reward, terminated, truncated = env.step(env_state, policy(state, obs), phys)
+            total = total + jnp.where(done, 0.0, reward)
+            length = length + jnp.where(done, 0, 1)
+            return (env_state, obs, done | terminated | truncated, total, length), None
+
+        init = (env_state, obs, jnp.bool_(False), jnp.float32(0.0), jnp.int32(0))
+        (_, _, _, total, length), _ = jax.lax.scan(body, init, None, length=env.max_episode_steps)
+        return total, length
+
+    return one_episode
+
+
+_POINTS_PROGRAMS: dict[tuple[str, str, str], Any] = {}
+
+
+def _points_program(algo: str, env: NativeEnv, config: Any):
+    """The jitted (state, stacked physics, keys) -> (points, episodes) program, compiled once per agent kind."""
+    key = (algo, env.env_id, repr(config))
+    if key not in _POINTS_PROGRAMS:
+        per_key = jax.vmap(_episode_fn(env, _policy(algo, env, config)), in_axes=(None, None, 0))
+        _POINTS_PROGRAMS[key] = jax.jit(jax.vmap(per_key, in_axes=(None, 0, None)))
+    return _POINTS_PROGRAMS[key]
+
+
+def evaluate_points(agent: Any, points: Sequence[dict[str, Any]], seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Returns and lengths (points, seeds) of one agent, episode ``j`` reset from ``PRNGKey(seeds[j])``
+    at every physics point (each point: user-facing parameters, the others nominal)."""
+    env = make_native(agent.env_id)
+    physics = jax.tree.map(lambda *xs: jnp.stack(xs), *[env.physics(**p) for p in points])
+    keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+    returns, lengths = _points_program(agent.algo, env, agent.config)(agent.state, physics, keys)
+    return np.asarray(returns, np.float64), np.asarray(lengths, np.int64)
+
+
 def evaluate_many(result: SweepResult, param: str | None = None, values: Sequence[float] | None = None,
                   episodes: int = 20, seed: int = 0, env_params: dict[str, Any] | None = None):
     """Every agent × parameter value × episode in one program; the tidy table of the Gymnasium path.
@@ -440,22 +481,7 @@ def evaluate_many(result: SweepResult, param: str | None = None, values: Sequenc
         raise InvalidInputError(f"episodes must be an integer >= 1, got {episodes!r}")
     policy = _policy(result.algo, env, result.config)
     reset_keys = jnp.stack([jax.random.PRNGKey(seed + i) for i in range(episodes)])
-
-    def one_episode(state, phys, key):
-        env_state, obs = env.reset(key, phys)
-
-        def body(carry, _):
-            env_state, obs, done, total, length = carry
-            env_state, obs, reward, terminated, truncated = env.step(env_state, policy(state, obs), phys)
-            total = total + jnp.where(done, 0.0, reward)
-            length = length + jnp.where(done, 0, 1)
-            return (env_state, obs, done | terminated | truncated, total, length), None
-
-        init = (env_state, obs, jnp.bool_(False), jnp.float32(0.0), jnp.int32(0))
-        (_, _, _, total, length), _ = jax.lax.scan(body, init, None, length=env.max_episode_steps)
-        return total, length
-
-    per_key = jax.vmap(one_episode, in_axes=(None, None, 0))
+    per_key = jax.vmap(_episode_fn(env, policy), in_axes=(None, None, 0))
     per_value = jax.vmap(per_key, in_axes=(None, 0, None))
     per_agent = jax.jit(jax.vmap(per_value, in_axes=(0, None, None)))
     returns, lengths = per_agent(result.states, physics, reset_keys)
@@ -473,4 +499,4 @@ def evaluate_many(result: SweepResult, param: str | None = None, values: Sequenc
     return pd.DataFrame(rows)
 
 
-__all__ = ["AUTO_FAST_ALGOS", "FAST_ALGOS", "SweepResult", "agent_grid", "evaluate_many", "train_many"]
+__all__ = ["AUTO_FAST_ALGOS", "FAST_ALGOS", "SweepResult", "agent_grid", "evaluate_many", "evaluate_points", "train_many"]

@@ -157,24 +157,89 @@ def write_tensorboard(folder: Path, metrics: list[dict[str, Any]]) -> None:
             writer.add_scalar("rollout/episode_return", row["episode_return"], row["step"])
 
 
+def _axes_from_options(param: list[str], values: str | None, set_name: str | None, points: int,
+                       env_id: str) -> tuple[dict[str, list[float]], str]:
+    """The grid's axes and a file label: ``--param NAME --values V``, ``--param NAME=V`` (repeatable)
+    or ``--set-name NAME`` (``--points`` values per dimension)."""
+    from robustdrl.envs import make_env
+    from robustdrl.envs.params import get_uncertainty_set
+    from robustdrl.evaluation import parse_param_specs, parse_values
+
+    if set_name is not None:
+        if param or values is not None:
+            fail("--set-name replaces --param and --values; give one or the other")
+        chosen = get_uncertainty_set(set_name, env_id)
+        env = make_env(env_id)
+        try:
+            chosen.check(env.family, env_id)
+        finally:
+            env.close()
+        return chosen.grid(points), chosen.name
+    if len(param) == 1 and "=" not in param[0]:
+        if values is None:
+            fail("--param needs --values (start:stop:count, e.g. 0.5:2.0:16, or a comma list)")
+        return {param[0]: parse_values(values)}, param[0]
+    if values is not None:
+        fail("--values goes with a single --param NAME; with several, write --param NAME=VALUES each")
+    axes = parse_param_specs(param)
+    return axes, "-".join(axes)
+
+
+def _default_target(run: str, label: str) -> Path:
+    if run.startswith("pretrained:"):  # not inside the package: a file in the working directory
+        return Path("evaluation") / f"{run.removeprefix('pretrained:').replace('/', '-')}-{label}.csv"
+    return Path(run) / "evaluation" / f"{label}.csv"
+
+
+def _print_grid_summary(agent: Any, table: Any, axes: dict[str, list[float]], target: Path, json_: bool) -> None:
+    from robustdrl.evaluation import coordinate_columns, summarize, summarize_curves
+
+    summary, curves = summarize(table), summarize_curves(table)
+    if json_:
+        typer.echo(json.dumps({"values": json.loads(summary.to_json(orient="records")),
+                               "curves": json.loads(curves.to_json(orient="records")), "out": str(target)}))
+        return
+    coords = coordinate_columns(table)
+    columns = [*coords, "episodes", "mean", "std", "ci_low", "ci_high", "iqm", "normalized_mean"]
+    typer.echo(f"{agent.env_id} {agent.algo} alpha={agent.alpha:g} penalize={agent.penalize}: "
+               f"return against {' x '.join(axes)}")
+    typer.echo(summary[columns].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    curve = curves.iloc[0]
+    if coords == ["value"]:
+        where = f"{next(iter(axes))}={curve['worst_value']:g}"
+    else:
+        where = ", ".join(f"{c}={curve[f'worst_{c}']:g}" for c in coords)
+    typer.echo(f"worst mean {curve['worst_mean']:.2f} at {where}; mean over the grid {curve['mean_over_grid']:.2f}")
+    typer.echo(f"wrote {len(table)} rows to {target}")
+
+
 @app.command()
 def evaluate(
     run: Annotated[str, typer.Argument(help="Run folder, or a shipped model pretrained:NAME (see `robustdrl pretrained`).")],
     episodes: Annotated[int, typer.Option(help="Episodes per value (>= 1).")] = 20,
     seed: Annotated[int, typer.Option(help="Seed of the first episode; episode i uses seed + i.")] = 0,
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-    param: Annotated[str | None, typer.Option(help="Physics parameter to perturb, e.g. pole_length.")] = None,
+    param: Annotated[list[str] | None, typer.Option(
+        help="Physics parameter to perturb, e.g. pole_length (with --values); or NAME=VALUES, repeatable: "
+             "the product of all is evaluated.")] = None,
     values: Annotated[str | None, typer.Option(help="start:stop:count (inclusive linspace) or a comma list.")] = None,
+    set_name: Annotated[str | None, typer.Option(help="A named uncertainty set (see `robustdrl params ENV --sets`).")] = None,
+    points: Annotated[int, typer.Option(help="Grid values per dimension of --set-name (>= 2).")] = 10,
+    backend: Annotated[str, typer.Option(help="gymnasium, jax (JAX-native envs) or auto.")] = "gymnasium",
     out: Annotated[Path | None, typer.Option(help="CSV file for the tidy per-episode table (with --param).")] = None,
 ) -> None:
-    """Evaluate a run at nominal physics, or over a grid of perturbed physics with --param."""
+    """Evaluate a run at nominal physics, or over a grid of perturbed physics with --param or --set-name."""
+    from robustdrl.evaluation import evaluate_robustness, uses_jax
+    from robustdrl.runs import atomic_write_text
+
     if episodes < 1:
         fail(f"--episodes must be >= 1, got {episodes}")
     if seed < 0:
         fail(f"--seed must be >= 0, got {seed}")
-    if param is None:
+    param = param or []
+    if not param and set_name is None:
         if values is not None or out is not None:
-            fail("--values and --out need --param")
+            fail("--values and --out need --param or --set-name")
         agent = load_policy(run)
         result = agent.evaluate(episodes=episodes, seed=seed)
         if json_:
@@ -183,47 +248,32 @@ def evaluate(
             typer.echo(f"{result['env']} {result.get('algo', '')} alpha={result.get('alpha')}: "
                        f"mean return {result['mean']:.2f} +- {result['std']:.2f} over {episodes} episodes")
         return
-    from robustdrl.evaluation import evaluate_robustness, parse_values, summarize, summarize_curves
-    from robustdrl.runs import atomic_write_text
-
-    if values is None:
-        fail("--param needs --values (start:stop:count, e.g. 0.5:2.0:16, or a comma list)")
     if out is not None and out.is_dir():
         fail(f"--out {out} is a folder; give a CSV file name")
-    grid = parse_values(values)
     agent = load_policy(run)
     if agent.env_id is None:
         fail(f"{run} does not record an env id")
+    axes, label = _axes_from_options(param, values, set_name, points, agent.env_id)
+    uses_jax(agent, agent.env_id, backend)  # a bad backend fails before any episode
     # Every name and value is checked before an episode runs; the table is written only when complete.
-    table = evaluate_robustness(agent, agent.env_id, param, grid, episodes=episodes, seed=seed)
-    if out is not None:
-        target = out
-    elif run.startswith("pretrained:"):  # not inside the package: a file in the working directory
-        target = Path("evaluation") / f"{run.removeprefix('pretrained:').replace('/', '-')}-{param}.csv"
-    else:
-        target = Path(run) / "evaluation" / f"{param}.csv"
+    table = evaluate_robustness(agent, agent.env_id, axes, episodes=episodes, seed=seed, backend=backend)
+    target = out if out is not None else _default_target(run, label)
     atomic_write_text(target, table.to_csv(index=False))
-    summary = summarize(table)
-    curves = summarize_curves(table)
-    if json_:
-        typer.echo(json.dumps({"values": json.loads(summary.to_json(orient="records")),
-                               "curves": json.loads(curves.to_json(orient="records")), "out": str(target)}))
-    else:
-        columns = ["value", "episodes", "mean", "std", "ci_low", "ci_high", "iqm", "normalized_mean"]
-        typer.echo(f"{agent.env_id} {agent.algo} alpha={agent.alpha:g} penalize={agent.penalize}: return against {param}")
-        typer.echo(summary[columns].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-        curve = curves.iloc[0]
-        typer.echo(f"worst mean {curve['worst_mean']:.2f} at {param}={curve['worst_value']:g}; "
-                   f"mean over the grid {curve['mean_over_grid']:.2f}")
-        typer.echo(f"wrote {len(table)} rows to {target}")
+    _print_grid_summary(agent, table, axes, target, json_)
 
 
 @app.command()
-def params(env_id: Annotated[str, typer.Argument(help="Env id, e.g. CartPole-v1.")]) -> None:
+def params(
+    env_id: Annotated[str, typer.Argument(help="Env id, e.g. CartPole-v1.")],
+    sets: Annotated[bool, typer.Option("--sets", help="List the env's named uncertainty sets instead.")] = False,
+) -> None:
     """List an env's perturbable physics parameters: name, default, valid range, unit."""
     from robustdrl.envs import param_specs
 
     specs = param_specs(env_id)
+    if sets:
+        _print_sets(env_id)
+        return
     width = max(len("parameter"), *(len(s.name) for s in specs))
     ranges = [f"[{s.low:g}, {s.high:g}]" for s in specs]
     range_width = max(len("range"), *(len(r) for r in ranges))
@@ -231,6 +281,19 @@ def params(env_id: Annotated[str, typer.Argument(help="Env id, e.g. CartPole-v1.
     typer.echo(f"{'parameter':<{width}}  {'default':>7}  {'range':<{range_width}}  {'unit':<{unit_width}}  description")
     for spec, valid in zip(specs, ranges, strict=True):
         typer.echo(f"{spec.name:<{width}}  {spec.default:>7g}  {valid:<{range_width}}  {spec.unit:<{unit_width}}  {spec.description}")
+
+
+def _print_sets(env_id: str) -> None:
+    from robustdrl.envs.params import uncertainty_sets
+
+    found = uncertainty_sets(env_id)
+    if not found:
+        fail(f"{env_id} has no named uncertainty sets; sets exist for CartPole, Acrobot, Hopper, Walker2d, HalfCheetah")
+    width = max(len("set"), *(len(s.name) for s in found))
+    typer.echo(f"{'set':<{width}}  dims  bounds (source)")
+    for chosen in found:
+        bounds = ", ".join(f"{name} [{low:g}, {high:g}]" for name, low, high in chosen.bounds)
+        typer.echo(f"{chosen.name:<{width}}  {len(chosen.bounds):>4}  {bounds} ({chosen.source})")
 
 
 @app.command()

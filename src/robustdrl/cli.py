@@ -263,6 +263,53 @@ def evaluate(
 
 
 @app.command()
+def search(
+    run: Annotated[str, typer.Argument(help="Run folder, or a shipped model pretrained:NAME.")],
+    set_name: Annotated[str | None, typer.Option(help="A named uncertainty set (see `robustdrl params ENV --sets`).")] = None,
+    bounds: Annotated[list[str] | None, typer.Option(help="Or the set's box: NAME=LOW:HIGH (repeatable).")] = None,
+    budget: Annotated[int, typer.Option(help="Episodes the search may spend (> 0).")] = 2000,
+    episodes_per_candidate: Annotated[int, typer.Option(help="Episodes per candidate, the same seeds for all (>= 1).")] = 10,
+    fresh_episodes: Annotated[int, typer.Option(help="Episodes (other seeds) re-estimating the worst points (>= 2).")] = 100,
+    seed: Annotated[int, typer.Option(help="Seed of the search and of its first episode (>= 0).")] = 0,
+    backend: Annotated[str, typer.Option(help="auto, jax (JAX-native envs) or gymnasium.")] = "auto",
+    out: Annotated[Path | None, typer.Option(help="JSON file for the result (default evaluation/...-search-SET.json).")] = None,
+    json_: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Search an uncertainty set for the physics minimising the expected return (differential evolution,
+    common random numbers), beside the worst point of a grid of the same budget."""
+    from robustdrl.runs import atomic_write_json
+    from robustdrl.search import parse_bounds, worst_case_search
+
+    if budget <= 0:
+        fail(f"--budget must be > 0, got {budget}")
+    if (set_name is None) == (not bounds):
+        fail("give either --set-name NAME or --bounds NAME=LOW:HIGH (repeatable)")
+    if out is not None and out.is_dir():
+        fail(f"--out {out} is a folder; give a JSON file name")
+    chosen: Any = set_name if set_name is not None else parse_bounds(bounds or [])
+    agent = load_policy(run)
+    result = worst_case_search(agent, chosen, budget=budget, episodes_per_candidate=episodes_per_candidate,
+                               seed=seed, fresh_episodes=fresh_episodes, backend=backend)
+    target = out if out is not None else _default_target(run, f"search-{result.set_name}").with_suffix(".json")
+    data = {"run": run, "algo": agent.algo, "alpha": agent.alpha, "penalize": agent.penalize, **result.to_dict()}
+    atomic_write_json(target, data)
+    if json_:
+        typer.echo(json.dumps({k: v for k, v in data.items() if k != "history"}))
+        return
+    where = ", ".join(f"{k}={v:.4g}" for k, v in result.params.items())
+    grid_where = ", ".join(f"{k}={v:.4g}" for k, v in result.grid_params.items())
+    typer.echo(f"{agent.env_id} {agent.algo} alpha={agent.alpha:g} on {result.set_name}:")
+    typer.echo(f"worst case found by search: {where}: mean return {result.fresh_mean:.2f} "
+               f"[{result.fresh_ci[0]:.2f}, {result.fresh_ci[1]:.2f}] over {result.fresh_episodes} fresh episodes "
+               f"({result.search_mean:.2f} on the search's seeds; {result.episodes} episodes, {result.candidates} candidates)")
+    typer.echo(f"worst case on the grid:     {grid_where}: mean return {result.grid_fresh_mean:.2f} "
+               f"[{result.grid_fresh_ci[0]:.2f}, {result.grid_fresh_ci[1]:.2f}] over {result.fresh_episodes} fresh episodes "
+               f"({result.grid_mean:.2f} on the search's seeds; {result.grid_points}^{len(result.params)} points, "
+               f"{result.grid_episodes} episodes)")
+    typer.echo(f"wrote {target}")
+
+
+@app.command()
 def params(
     env_id: Annotated[str, typer.Argument(help="Env id, e.g. CartPole-v1.")],
     sets: Annotated[bool, typer.Option("--sets", help="List the env's named uncertainty sets instead.")] = False,
@@ -301,14 +348,23 @@ def plot(
     results: Annotated[list[Path], typer.Argument(help="Tidy results CSV file(s) from evaluate --param, or pretrained:NAME.")],
     out: Annotated[Path, typer.Option(help="Figure file (.png or .pdf).")] = Path("robustness.png"),
     normalize: Annotated[bool, typer.Option(help="Divide each curve by its maximum (the paper's normalised figures).")] = False,
+    heatmap: Annotated[str | None, typer.Option(
+        help="X,Y: a heatmap of mean return over two parameters of a multi-parameter grid, one panel per agent.")] = None,
 ) -> None:
-    """Mean return against the perturbed parameter, one line per (algo, alpha, penalize), shaded 95% CI."""
-    from robustdrl.plots import FIGURE_FORMATS, plot_robustness, read_results
+    """Mean return against the perturbed parameter, one line per (algo, alpha, penalize), shaded 95% CI;
+    or, with --heatmap X,Y, mean return over two parameters."""
+    from robustdrl.plots import FIGURE_FORMATS, plot_heatmap, plot_robustness, read_results
 
     if out.suffix.lower() not in FIGURE_FORMATS:
         fail(f"--out {out} must end in .png or .pdf")
+    if heatmap is not None and len(heatmap.split(",")) != 2:
+        fail(f"--heatmap expects two parameter names X,Y, got {heatmap!r}")
     table = read_results(results)
-    plot_robustness(table, out, normalize=normalize)
+    if heatmap is not None:
+        x, y = (name.strip() for name in heatmap.split(","))
+        plot_heatmap(table, out, x, y)
+    else:
+        plot_robustness(table, out, normalize=normalize)
     typer.echo(f"wrote {out} from {len(table)} episodes in {len(results)} file(s)")
 
 

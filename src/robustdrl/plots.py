@@ -1,4 +1,5 @@
-"""Figures: the paper's robustness plot (mean return against the perturbed parameter).
+"""Figures: the paper's robustness plot (mean return against the perturbed parameter), and a heatmap
+of mean return over two parameters of a multi-parameter grid.
 
 Drawn with matplotlib's object API on an Agg canvas, never ``pyplot``: no global figure state and no
 change to the user's backend, so plotting works the same in a script, a notebook or a headless job.
@@ -18,10 +19,16 @@ import numpy as np
 import pandas as pd
 
 from robustdrl.errors import InvalidInputError
-from robustdrl.evaluation import summarize
+from robustdrl.evaluation import coordinate_columns, summarize
 
 REQUIRED_COLUMNS = ["env", "algo", "alpha", "penalize", "param", "value", "return"]
 FIGURE_FORMATS = {".png": "png", ".pdf": "pdf"}
+
+
+def _required_columns(table: pd.DataFrame) -> list[str]:
+    """The paper's columns; a multi-parameter table has one column per parameter instead of ``value``."""
+    coords = coordinate_columns(table)
+    return [c for c in REQUIRED_COLUMNS if c != "value"] + coords if coords != ["value"] else REQUIRED_COLUMNS
 
 
 def read_results(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> pd.DataFrame:
@@ -51,14 +58,15 @@ def read_results(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> pd.D
         except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
             first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise InvalidInputError(f"results file {path} is not a CSV table ({first_line})") from None
-        missing = [c for c in REQUIRED_COLUMNS if c not in table.columns]
+        required = _required_columns(table)
+        missing = [c for c in required if c not in table.columns]
         if missing:
             raise InvalidInputError(
-                f"results file {path} lacks column(s) {', '.join(missing)}; needs {', '.join(REQUIRED_COLUMNS)}"
+                f"results file {path} lacks column(s) {', '.join(missing)}; needs {', '.join(required)}"
             )
         if table.empty:
             raise InvalidInputError(f"results file {path} has no rows")
-        for column in ("value", "return", "alpha"):
+        for column in (*coordinate_columns(table), "return", "alpha"):
             numbers = pd.to_numeric(table[column], errors="coerce")
             bad = numbers.isna() & table[column].notna()
             if column != "alpha":
@@ -159,4 +167,77 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
     return out
 
 
-__all__ = ["plot_robustness", "read_results"]
+def _heatmap_slice(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] | None) -> pd.DataFrame:
+    """The rows with every other parameter at its given value, else at the grid value nearest nominal."""
+    from robustdrl.envs.params import nominal_value
+    from robustdrl.evaluation import coordinate_columns
+
+    coords = coordinate_columns(table)
+    for name in (x, y):
+        if name not in coords:
+            raise InvalidInputError(f"the results have no parameter {name!r}; parameters: {', '.join(coords)}")
+    if x == y:
+        raise InvalidInputError(f"the heatmap needs two different parameters, got {x} twice")
+    for name in [c for c in coords if c not in (x, y)]:
+        grid = np.unique(table[name].to_numpy(np.float64))
+        target = (fixed or {}).get(name, nominal_value(str(table["env"].iloc[0]), name))
+        if target is None:
+            target = float(grid[len(grid) // 2])
+        if (fixed or {}).get(name) is not None and not np.isclose(grid, target).any():
+            raise InvalidInputError(f"{name}={target:g} is not on the grid; values: {', '.join(f'{v:g}' for v in grid)}")
+        table = table[table[name] == grid[int(np.argmin(np.abs(grid - target)))]]
+    return table
+
+
+def plot_heatmap(table: pd.DataFrame, out: str | os.PathLike, x: str, y: str,
+                 fixed: dict[str, float] | None = None) -> Path:
+    """Mean return over parameters ``x`` and ``y``, one panel per agent (env, algo, α, penalize; seeds
+    pooled), one colour scale for all panels, the training (nominal) point marked with a star.
+
+    Parameters other than ``x`` and ``y`` are held at ``fixed`` values, else at the grid value nearest
+    their nominal. Written atomically; the format follows ``out``'s extension.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from robustdrl.envs.params import nominal_value
+    from robustdrl.runs import atomic_write_bytes
+
+    out = Path(out)
+    fmt = FIGURE_FORMATS.get(out.suffix.lower())
+    if fmt is None:
+        raise InvalidInputError(f"figure file {out} must end in .png or .pdf, got {out.suffix or 'no extension'!r}")
+    if table.empty:
+        raise InvalidInputError("results have no rows")
+    rows = _with_curve_names(_heatmap_slice(table, x, y, fixed))
+    keys = ["env", "algo", "alpha", "penalize"]
+    means = rows.groupby([*keys, y, x], dropna=False, sort=True)["return"].mean().reset_index(name="mean")
+    panels = list(means.groupby(keys, dropna=False, sort=True))
+    vmin, vmax = float(means["mean"].min()), float(means["mean"].max())
+    ncols = min(3, len(panels))
+    nrows = math.ceil(len(panels) / ncols)
+    fig = Figure(figsize=(4.6 * ncols + 0.8, 3.8 * nrows), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax in axes[len(panels):]:
+        ax.set_visible(False)
+    mesh = None
+    for ax, (key, panel) in zip(axes, panels, strict=False):
+        grid = panel.pivot(index=y, columns=x, values="mean")
+        mesh = ax.pcolormesh(grid.columns.to_numpy(np.float64), grid.index.to_numpy(np.float64), grid.to_numpy(),
+                             shading="nearest", vmin=vmin, vmax=vmax, cmap="viridis")
+        star = (nominal_value(str(key[0]), x), nominal_value(str(key[0]), y))
+        if None not in star:
+            ax.plot([star[0]], [star[1]], marker="*", markersize=16, color="white", markeredgecolor="black",
+                    linestyle="none", label="training point")
+        ax.set_title(f"{key[0]}: {_curve_label(key[1], key[2], key[3])}", fontsize="medium")
+        ax.set_xlabel(x)
+        ax.set_ylabel(y)
+    fig.colorbar(mesh, ax=axes[:len(panels)].tolist(), label="mean return")
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=fmt, dpi=150)
+    atomic_write_bytes(out, buffer.getvalue())
+    return out
+
+
+__all__ = ["plot_heatmap", "plot_robustness", "read_results"]

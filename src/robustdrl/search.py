@@ -1,0 +1,236 @@
+"""Worst-case search: the physics in an uncertainty set that minimise a policy's expected return.
+
+A grid of ``k`` values per dimension spends ``k^d × episodes`` episodes and can miss a worst case
+that sits between its points. :func:`worst_case_search` spends the same kind of budget on
+``scipy.optimize.differential_evolution`` over the set's box instead:
+
+- *Common random numbers*: every candidate is scored on the same episode seeds (``seed + i``), so
+  two candidates differ only by their physics, not by their initial states; the search compares
+  like with like, and the same call gives the same answer.
+- *A fixed budget*: ``budget`` episodes in all. With ``m`` episodes per candidate, the population
+  ``P`` (Latin hypercube start) and the generations are chosen so that ``P × (generations + 1) × m``
+  does not exceed it; there is no polishing step (it would spend episodes outside the count) and no
+  early stop (a plateau, e.g. CartPole's 500 everywhere, is not a reason to stop looking).
+- *Fresh episodes*: the minimum of noisy means is biased low (the winner's curse), so the return at
+  the point found is re-estimated on ``fresh_episodes`` episodes with other seeds, with a 95 %
+  percentile-bootstrap CI. The grid of the same budget (``k = ⌊(budget / m)^(1/d)⌋``) is scored the
+  same way: its worst point on the search seeds, then on the fresh ones.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from robustdrl.errors import InvalidInputError
+
+FRESH_SEED_OFFSET = 1_000_000  # fresh episodes use seeds far from the search's
+# (points, seeds) -> returns of shape (points, seeds); each point maps parameter names to values.
+Objective = Callable[[list[dict[str, float]], list[int]], np.ndarray]
+
+
+@dataclass
+class SearchResult:
+    """What a search found, beside the worst point of a grid of the same budget."""
+
+    env: str
+    set_name: str
+    bounds: dict[str, tuple[float, float]]
+    params: dict[str, float]  # the worst physics found
+    search_mean: float  # its mean return on the search's seeds
+    fresh_mean: float  # ... and on fresh seeds, with a 95 % CI
+    fresh_ci: tuple[float, float]
+    episodes: int  # spent by the search (at most the budget)
+    candidates: int
+    episodes_per_candidate: int
+    budget: int
+    seed: int
+    grid_points: int  # values per dimension of the comparison grid
+    grid_episodes: int
+    grid_params: dict[str, float]
+    grid_mean: float
+    grid_fresh_mean: float
+    grid_fresh_ci: tuple[float, float]
+    fresh_episodes: int
+    history: list[dict[str, float]] = field(default_factory=list, repr=False)  # every candidate and its mean
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["fresh_ci"], data["grid_fresh_ci"] = list(self.fresh_ci), list(self.grid_fresh_ci)
+        data["bounds"] = {k: list(v) for k, v in self.bounds.items()}
+        return data
+
+
+def _check_int(value: Any, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise InvalidInputError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def plan_budget(budget: int, dims: int, episodes_per_candidate: int) -> tuple[int, int]:
+    """(population, generations after the first) spending at most ``budget`` episodes."""
+    budget = _check_int(budget, "the search budget", 1)
+    candidates = budget // episodes_per_candidate
+    population = max(5, min(10 * dims, candidates // 8))
+    if candidates < 2 * population:
+        raise InvalidInputError(
+            f"a budget of {budget} episodes at {episodes_per_candidate} per candidate allows {candidates} candidates; "
+            f"the search needs at least {2 * population} (a budget >= {2 * population * episodes_per_candidate})"
+        )
+    return population, candidates // population - 1
+
+
+def _fresh(objective: Objective, point: dict[str, float], seeds: list[int]) -> tuple[float, tuple[float, float]]:
+    from robustdrl.evaluation import _bootstrap_ci
+
+    returns = np.asarray(objective([point], seeds), np.float64)[0]
+    low, high = _bootstrap_ci(returns, 0.95, 2000, np.random.default_rng(0))
+    return float(returns.mean()), (low, high)
+
+
+def minimize_return(objective: Objective, bounds: Mapping[str, tuple[float, float]], budget: int,
+                    episodes_per_candidate: int = 10, seed: int = 0) -> tuple[dict[str, float], float, list[dict[str, float]]]:
+    """Differential evolution on the mean return over the search seeds; (best point, its mean, history)."""
+    from scipy.optimize import differential_evolution
+    from scipy.stats import qmc
+
+    names = list(bounds)
+    box = [tuple(map(float, bounds[n])) for n in names]
+    population, generations = plan_budget(budget, len(names), episodes_per_candidate)
+    seeds = [seed + i for i in range(episodes_per_candidate)]
+    history: list[dict[str, float]] = []
+
+    def mean_returns(x: np.ndarray) -> np.ndarray:  # x: (dims, candidates), as scipy's vectorized mode passes it
+        points = [dict(zip(names, map(float, column), strict=True)) for column in np.atleast_2d(x).T]
+        means = np.asarray(objective(points, seeds), np.float64).mean(axis=1)
+        history.extend({**p, "mean": float(m)} for p, m in zip(points, means, strict=True))
+        return means
+
+    lows, highs = np.array([b[0] for b in box]), np.array([b[1] for b in box])
+    start = qmc.scale(qmc.LatinHypercube(d=len(names), rng=np.random.default_rng(seed)).random(population), lows, highs)
+    differential_evolution(mean_returns, box, maxiter=generations, init=start, polish=False, tol=0, atol=-1.0,
+                           updating="deferred", vectorized=True, rng=np.random.default_rng(seed))
+    best = min(history, key=lambda row: row["mean"])
+    return {n: best[n] for n in names}, best["mean"], history
+
+
+def _grid_worst(objective: Objective, bounds: Mapping[str, tuple[float, float]], budget: int,
+                episodes_per_candidate: int, seed: int) -> tuple[int, dict[str, float], float]:
+    """(values per dimension, worst point, its mean) of the largest full grid within the budget."""
+    from robustdrl.evaluation import grid_points
+
+    dims = len(bounds)
+    k = int(math.floor((budget // episodes_per_candidate) ** (1.0 / dims) + 1e-9))
+    if k < 2:
+        raise InvalidInputError(f"a budget of {budget} episodes gives no grid of 2 values per dimension to compare with")
+    axes = {n: [float(f"{v:.12g}") for v in np.linspace(lo, hi, k)] for n, (lo, hi) in bounds.items()}
+    points = grid_points(axes)
+    means = np.asarray(objective(points, [seed + i for i in range(episodes_per_candidate)]), np.float64).mean(axis=1)
+    worst = int(np.argmin(means))
+    return k, points[worst], float(means[worst])
+
+
+def search_objective(objective: Objective, bounds: Mapping[str, tuple[float, float]], budget: int,
+                     episodes_per_candidate: int = 10, seed: int = 0, fresh_episodes: int = 100,
+                     env: str = "", set_name: str = "") -> SearchResult:
+    """The search, the fresh re-estimates and the same-budget grid for any objective (see module docstring)."""
+    episodes_per_candidate = _check_int(episodes_per_candidate, "episodes per candidate", 1)
+    fresh_episodes = _check_int(fresh_episodes, "fresh episodes", 2)
+    seed = _check_int(seed, "seed", 0)
+    budget = _check_int(budget, "the search budget", 1)
+    bounds = {n: (float(lo), float(hi)) for n, (lo, hi) in bounds.items()}
+    params, search_mean, history = minimize_return(objective, bounds, budget, episodes_per_candidate, seed)
+    fresh_seeds = [seed + FRESH_SEED_OFFSET + i for i in range(fresh_episodes)]
+    fresh_mean, fresh_ci = _fresh(objective, params, fresh_seeds)
+    k, grid_params, grid_mean = _grid_worst(objective, bounds, budget, episodes_per_candidate, seed)
+    grid_fresh_mean, grid_fresh_ci = _fresh(objective, grid_params, fresh_seeds)
+    return SearchResult(env, set_name, bounds, params, search_mean, fresh_mean, fresh_ci,
+                        len(history) * episodes_per_candidate, len(history), episodes_per_candidate, budget, seed,
+                        k, k ** len(bounds) * episodes_per_candidate, grid_params, grid_mean, grid_fresh_mean,
+                        grid_fresh_ci, fresh_episodes, history)
+
+
+def parse_bounds(items: Sequence[str]) -> dict[str, tuple[float, float]]:
+    """``["NAME=LOW:HIGH", ...]`` as a box; a name given twice or an empty interval is an error."""
+    bounds: dict[str, tuple[float, float]] = {}
+    for item in items:
+        name, _, spec = (item or "").partition("=")
+        parts = spec.split(":")
+        try:
+            low, high = (float(p) for p in parts) if len(parts) == 2 else (math.nan, math.nan)
+        except ValueError:
+            low = high = math.nan
+        if not name.strip() or not (math.isfinite(low) and math.isfinite(high)):
+            raise InvalidInputError(f"--bounds expects NAME=LOW:HIGH (e.g. pole_length=0.5:2.0), got {item!r}")
+        if name.strip() in bounds:
+            raise InvalidInputError(f"parameter {name.strip()} is given twice; give each parameter once")
+        bounds[name.strip()] = (low, high)
+    return bounds
+
+
+def resolve_bounds(uncertainty_set: Any, env_id: str, family: Any) -> tuple[str, dict[str, tuple[float, float]]]:
+    """A set name, an :class:`~robustdrl.envs.params.UncertaintySet` or a mapping name -> (low, high),
+    checked against the env: known parameters, bounds inside their valid ranges, low < high."""
+    from robustdrl.envs.params import UncertaintySet, get_uncertainty_set
+
+    if isinstance(uncertainty_set, str):
+        uncertainty_set = get_uncertainty_set(uncertainty_set, env_id)
+    if isinstance(uncertainty_set, UncertaintySet):
+        uncertainty_set.check(family, env_id)
+        return uncertainty_set.name, {n: (lo, hi) for n, lo, hi in uncertainty_set.bounds}
+    if not isinstance(uncertainty_set, Mapping) or not uncertainty_set:
+        raise InvalidInputError("the search needs an uncertainty set: a set name or a mapping name -> (low, high)")
+    bounds = {}
+    for name, pair in uncertainty_set.items():
+        low, high = pair
+        family.validate({name: low}, env_id)
+        family.validate({name: high}, env_id)
+        if not low < high:
+            raise InvalidInputError(f"bounds of {name} [{low:g}, {high:g}] are empty; give LOW < HIGH")
+        bounds[name] = (float(low), float(high))
+    return "custom", bounds
+
+
+def worst_case_search(policy: Any, uncertainty_set: Any, budget: int = 2000, episodes_per_candidate: int = 10,
+                      seed: int = 0, fresh_episodes: int = 100, env_id: str | None = None,
+                      env_params: dict[str, Any] | None = None, backend: str = "auto") -> SearchResult:
+    """The worst expected return of ``policy`` over an uncertainty set, found by differential evolution.
+
+    Args:
+      policy: as for :func:`robustdrl.evaluation.evaluate_robustness`.
+      uncertainty_set: a set name (``robustdrl params ENV --sets``), an ``UncertaintySet`` or a
+        mapping ``{parameter: (low, high)}``.
+      budget: episodes the search may spend (the comparison grid spends as many again, at most).
+      episodes_per_candidate: episodes per candidate, on the seeds ``seed + i`` for every candidate.
+      fresh_episodes: episodes (other seeds) re-estimating the return at the points found.
+      env_params: parameters outside the set, held fixed (the agent's training params by default).
+      backend: ``auto`` runs our agents on JAX-native envs natively, the rest on Gymnasium.
+    """
+    from robustdrl.envs import make_env
+    from robustdrl.evaluation import _resolve_policy, check_physics, episode_returns, uses_jax
+
+    _check_int(budget, "the search budget", 1)
+    _check_int(episodes_per_candidate, "episodes per candidate", 1)
+    policy, env_id, env_params = _resolve_policy(policy, env_id, env_params)
+    probe = make_env(env_id)
+    try:
+        set_name, bounds = resolve_bounds(uncertainty_set, env_id, probe.family)
+    finally:
+        probe.close()
+    fixed = {k: v for k, v in env_params.items() if k not in bounds}
+    check_physics(policy, env_id, fixed, {n: list(b) for n, b in bounds.items()})
+    plan_budget(budget, len(bounds), episodes_per_candidate)
+    uses_jax(policy, env_id, backend)
+
+    def objective(points: list[dict[str, float]], seeds: list[int]) -> np.ndarray:
+        return episode_returns(policy, env_id, points, seeds, fixed, backend)[0]
+
+    return search_objective(objective, bounds, budget, episodes_per_candidate, seed, fresh_episodes, env_id, set_name)
+
+
+__all__ = ["SearchResult", "minimize_return", "parse_bounds", "plan_budget", "search_objective", "worst_case_search"]

@@ -189,24 +189,13 @@ def _heatmap_slice(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] 
     return table
 
 
-def plot_heatmap(table: pd.DataFrame, out: str | os.PathLike, x: str, y: str,
-                 fixed: dict[str, float] | None = None) -> Path:
-    """Mean return over parameters ``x`` and ``y``, one panel per agent (env, algo, α, penalize; seeds
-    pooled), one colour scale for all panels, the training (nominal) point marked with a star.
-
-    Parameters other than ``x`` and ``y`` are held at ``fixed`` values, else at the grid value nearest
-    their nominal. Written atomically; the format follows ``out``'s extension.
-    """
+def heatmap_figure(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] | None = None):
+    """The figure of :func:`plot_heatmap` (a matplotlib ``Figure`` on an Agg canvas)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     from robustdrl.envs.params import nominal_value
-    from robustdrl.runs import atomic_write_bytes
 
-    out = Path(out)
-    fmt = FIGURE_FORMATS.get(out.suffix.lower())
-    if fmt is None:
-        raise InvalidInputError(f"figure file {out} must end in .png or .pdf, got {out.suffix or 'no extension'!r}")
     if table.empty:
         raise InvalidInputError("results have no rows")
     rows = _with_curve_names(_heatmap_slice(table, x, y, fixed))
@@ -234,10 +223,29 @@ def plot_heatmap(table: pd.DataFrame, out: str | os.PathLike, x: str, y: str,
         ax.set_xlabel(x)
         ax.set_ylabel(y)
     fig.colorbar(mesh, ax=axes[:len(panels)].tolist(), label="mean return")
+    return fig
+
+
+def plot_heatmap(table: pd.DataFrame, out: str | os.PathLike, x: str, y: str,
+                 fixed: dict[str, float] | None = None) -> Path:
+    """Mean return over parameters ``x`` and ``y``, one panel per agent (env, algo, α, penalize; seeds
+    pooled), one colour scale for all panels, the training (nominal) point marked with a star.
+
+    Parameters other than ``x`` and ``y`` are held at ``fixed`` values, else at the grid value nearest
+    their nominal. Written atomically; the format follows ``out``'s extension.
+    """
+    from robustdrl.runs import atomic_write_bytes
+
+    out = Path(out)
+    fmt = FIGURE_FORMATS.get(out.suffix.lower())
+    if fmt is None:
+        raise InvalidInputError(f"figure file {out} must end in .png or .pdf, got {out.suffix or 'no extension'!r}")
+    if out.is_dir():
+        raise InvalidInputError(f"figure file {out} is a folder")
     buffer = io.BytesIO()
-    fig.savefig(buffer, format=fmt, dpi=150)
+    heatmap_figure(table, x, y, fixed).savefig(buffer, format=fmt, dpi=150)
     atomic_write_bytes(out, buffer.getvalue())
     return out
 
 
-__all__ = ["plot_heatmap", "plot_robustness", "read_results"]
+__all__ = ["heatmap_figure", "plot_heatmap", "plot_robustness", "read_results"]

@@ -277,3 +277,71 @@ def test_cli_search_and_set_grid(tmp_path, monkeypatch, capsys):
                 "--backend", "jax", "--out", "g.csv"]) == 0
     table = pd.read_csv(tmp_path / "g.csv")
     assert len(table) == 4 and {"pole_length", "pole_mass"} <= set(table.columns)
+
+
+# ----------------------------------------------------------------------------------------------
+# Experiment files: the set's grid and the search as an optional evaluation mode
+# ----------------------------------------------------------------------------------------------
+
+SET_EXPERIMENT = """\
+name: tiny-set
+envs: [CartPole-v1]
+seeds: [0]
+steps: 640
+evaluation:
+  param: pole_length
+  values: [0.8, 1.6]
+  episodes: 2
+  set: cartpole-2d
+  set_points: 2
+  search: {budget: 100, episodes_per_candidate: 5, fresh_episodes: 4}
+algos:
+  - algo: qrdqn
+    config: cartpole
+    alpha: [0]
+    overrides: {hidden: [16], learning_starts: 64, train_freq: 64, gradient_steps: 4}
+"""
+
+
+def test_experiment_with_a_set_and_a_search_reaches_the_report(tmp_path):
+    from robustdrl.experiments import load_experiment, run_sweep
+    from robustdrl.report import make_report
+
+    path = tmp_path / "tiny.yaml"
+    path.write_text(SET_EXPERIMENT)
+    spec = load_experiment(path)
+    assert spec.evaluation.set_name == "cartpole-2d" and spec.evaluation.search_budget == 100
+    summary = run_sweep(spec, tmp_path / "out", workers=1, progress=False)
+    assert summary.completed == 1 and not summary.failures
+    grid = pd.read_csv(tmp_path / "out" / "set_results.csv")
+    assert len(grid) == 2 * 2 * 2 and {"pole_length", "pole_mass", "cell_id"} <= set(grid.columns)
+    search = pd.read_csv(tmp_path / "out" / "search.csv")
+    assert len(search) == 1 and search["episodes"].iloc[0] <= 100
+    report = make_report(tmp_path / "out")
+    text = (report / "report.md").read_text()
+    assert "worst case found by search" in text and "worst case on the grid" in text
+    assert (report / "set_heatmap.png").is_file()
+
+
+def test_experiments_without_a_set_keep_their_normal_form():
+    from robustdrl.experiments import load_experiment
+
+    spec = load_experiment("cartpole")
+    assert set(spec.to_json()["evaluation"]) == {"param", "values", "episodes", "seed"}
+
+
+@pytest.mark.parametrize("evaluation, match", [
+    ("{param: pole_length, values: [1, 2], set: nope}", "unknown uncertainty set 'nope'"),
+    ("{param: pole_length, values: [1, 2], set: hopper-3d}", "is for Hopper"),
+    ("{param: pole_length, values: [1, 2], search: {budget: 100}}", "needs evaluation.set"),
+    ("{param: pole_length, values: [1, 2], set: cartpole-2d, search: {budget: 0}}", "budget: must be an integer >= 1"),
+    ("{param: pole_length, values: [1, 2], set: cartpole-2d, search: {budget: 20}}", "needs at least"),
+])
+def test_bad_set_or_search_in_an_experiment_file(evaluation, match, tmp_path, capsys):
+    path = tmp_path / "bad.yaml"
+    path.write_text(SET_EXPERIMENT.split("evaluation:")[0] + f"evaluation: {evaluation}\n"
+                    + "algos:\n  - algo: qrdqn\n    config: cartpole\n")
+    assert run(["sweep", str(path), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err and match in err, err
+    assert not (tmp_path / "out").exists()

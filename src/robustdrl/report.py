@@ -9,6 +9,7 @@ value, episode, return, length, cell_id), ``experiment.json`` and one run folder
     mean_performance.{png,pdf}       mean return over the grid against α, mean ± std over seeds
     ablation.{png,pdf}               QR-DQN penalize train / test / both at one α (if the sweep has it)
     training_curves.{png,pdf}        episode return against env step, mean over seeds ± std
+    set_heatmap.{png,pdf}            mean return over a 2-parameter uncertainty set (evaluation.set)
     summary.csv                      the numbers of the tables below
     per_seed.csv                     nominal / worst-case / grid-mean return of every seed
     report.md                        tables and the "does the penalty buy robustness" verdict
@@ -311,6 +312,73 @@ def _training_figure(curves: pd.DataFrame, baselines: set[str], stem: Path, poin
 
 
 # ----------------------------------------------------------------------------------------------
+# Uncertainty sets (evaluation.set and evaluation.search)
+# ----------------------------------------------------------------------------------------------
+
+AGENT_KEYS = ["env", "algo", "alpha", "penalize"]
+
+
+def _set_heatmap(results_dir: Path, baselines: set[str], stem: Path) -> list[Path]:
+    """The heatmap of set_results.csv when its set has two parameters (else nothing)."""
+    from robustdrl.evaluation import coordinate_columns
+    from robustdrl.plots import plot_heatmap
+
+    path = results_dir / "set_results.csv"
+    if not path.is_file():
+        return []
+    table = pd.read_csv(path, dtype={"algo": str, "penalize": str})
+    coords = coordinate_columns(table)
+    if len(coords) != 2 or table.empty:
+        return []
+    table.loc[table["algo"].isin(baselines), "alpha"] = np.nan
+    return [plot_heatmap(table, stem.with_suffix(ext), *coords) for ext in (".png", ".pdf")]
+
+
+def _set_grid_worst(results_dir: Path) -> pd.DataFrame | None:
+    """Per agent and seed: the worst mean over the set's grid (in-sample)."""
+    from robustdrl.evaluation import coordinate_columns
+
+    path = results_dir / "set_results.csv"
+    if not path.is_file():
+        return None
+    table = pd.read_csv(path, dtype={"algo": str, "penalize": str})
+    table["penalize"] = table["penalize"].fillna("none")
+    means = table.groupby([*AGENT_KEYS, "seed", *coordinate_columns(table)], dropna=False)["return"].mean()
+    return means.groupby([*AGENT_KEYS, "seed"], dropna=False).min().reset_index(name="set_grid_worst")
+
+
+def search_lines(results_dir: Path) -> list[str]:
+    """The "worst case found by search" / "worst case on the grid" table (none without search.csv)."""
+    path = results_dir / "search.csv"
+    if not path.is_file():
+        return []
+    search = pd.read_csv(path, dtype={"algo": str, "penalize": str})
+    search["penalize"] = search["penalize"].fillna("none")
+    grid = _set_grid_worst(results_dir)
+    if grid is not None:
+        search = search.merge(grid, on=[*AGENT_KEYS, "seed"], how="left")
+    first = search.iloc[0]
+    lines = [f"## Worst case over the uncertainty set {first['set']}", "",
+             f"Differential evolution with {int(first['episodes'])} episodes per seed (common random numbers), against "
+             f"the worst point of a {int(first['grid_points'])}-per-dimension grid of the same budget; both re-estimated "
+             f"on {int(first['fresh_episodes'])} fresh episodes. IQM [95% CI] over seeds.", "",
+             "| env | algo | α | penalize | seeds | worst case found by search | worst case on the grid (same budget) |"
+             + (" worst case on the set's grid |" if grid is not None else ""),
+             "| --- | --- | ---: | --- | ---: | --- | --- |" + (" --- |" if grid is not None else "")]
+    for key, group in search.groupby(AGENT_KEYS, dropna=False, sort=True):
+        cells = [_ci_text(group["fresh_mean"]), _ci_text(group["grid_fresh_mean"])]
+        if grid is not None:
+            cells.append(_ci_text(group["set_grid_worst"]))
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]:g} | {key[3]} | {len(group)} | " + " | ".join(cells) + " |")
+    return [*lines, "", "Per seed: `search.csv` (the parameters found, both estimates and their CIs).", ""]
+
+
+def _ci_text(values: pd.Series) -> str:
+    centre, low, high = iqm_ci(values.dropna().to_numpy(np.float64))
+    return f"{fmt(centre)} [{fmt(low)}, {fmt(high)}]"
+
+
+# ----------------------------------------------------------------------------------------------
 # report.md
 # ----------------------------------------------------------------------------------------------
 
@@ -431,6 +499,7 @@ def _markdown(results_dir: Path, table: pd.DataFrame, summary: pd.DataFrame, bas
             lines += [f"QR-DQN with the penalty at α = {ablation_alpha:g} applied in training only, at test only, and in "
                       "both phases (the paper's \"full penalization\"), with α = 0 for reference. Worst case over the grid:", ""]
             lines += _ablation_lines(summary, ablation_alpha) + [""]
+    lines += search_lines(results_dir)
     lines += ["## Tables", ""]
     for (env, param), panel in summary.groupby(["env", "param"], sort=True):
         lines += [f"### {env}, {param}", "", *_markdown_table(panel), ""]
@@ -487,6 +556,8 @@ def make_report(results_dir: str | os.PathLike, out_dir: str | os.PathLike | Non
     if not curves.empty:
         _training_figure(curves, baselines, out / "training_curves")
         figures["Training curves"] = "training_curves.png"
+    if _set_heatmap(results_dir, baselines, out / "set_heatmap"):
+        figures["Mean return over the uncertainty set"] = "set_heatmap.png"
 
     atomic_write_text(out / "per_seed.csv", seeds.to_csv(index=False))
     atomic_write_text(out / "summary.csv", summary.to_csv(index=False))

@@ -46,6 +46,7 @@ class SearchResult:
     fresh_mean: float  # ... and on fresh seeds, with a 95 % CI
     fresh_ci: tuple[float, float]
     episodes: int  # spent by the search (at most the budget)
+    episodes_to_best: int  # spent when the search first scored the point it reports
     candidates: int
     episodes_per_candidate: int
     budget: int
@@ -149,8 +150,9 @@ def search_objective(objective: Objective, bounds: Mapping[str, tuple[float, flo
     fresh_mean, fresh_ci = _fresh(objective, params, fresh_seeds)
     k, grid_params, grid_mean = _grid_worst(objective, bounds, budget, episodes_per_candidate, seed)
     grid_fresh_mean, grid_fresh_ci = _fresh(objective, grid_params, fresh_seeds)
+    to_best = (next(i for i, row in enumerate(history) if row["mean"] == search_mean) + 1) * episodes_per_candidate
     return SearchResult(env, set_name, bounds, params, search_mean, fresh_mean, fresh_ci,
-                        len(history) * episodes_per_candidate, len(history), episodes_per_candidate, budget, seed,
+                        len(history) * episodes_per_candidate, to_best, len(history), episodes_per_candidate, budget, seed,
                         k, k ** len(bounds) * episodes_per_candidate, grid_params, grid_mean, grid_fresh_mean,
                         grid_fresh_ci, fresh_episodes, history)
 

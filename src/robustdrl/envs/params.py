@@ -280,11 +280,10 @@ class UncertaintySet:
 
     def grid(self, points: int = 10) -> dict[str, list[float]]:
         """``points`` evenly spaced values per dimension, ends included (RRLS's 10 by default)."""
-        import numpy as np
-
         if isinstance(points, bool) or not isinstance(points, numbers.Integral) or points < 2:
             raise InvalidInputError(f"grid points per dimension must be an integer >= 2, got {points!r}")
-        return {name: [float(f"{v:.12g}") for v in np.linspace(low, high, int(points))]
+        n = int(points)
+        return {name: [float(f"{low + i * (high - low) / (n - 1):.12g}") for i in range(n - 1)] + [float(high)]
                 for name, low, high in self.bounds}
 
     def check(self, family: ParamFamily, env_id: str) -> None:

@@ -18,6 +18,10 @@ Format (see ``experiments/cartpole.yaml`` for a full example)::
       values: "0.5:2.0:16"             # start:stop:count (inclusive) or a list of numbers
       episodes: 20                     # default 20
       seed: 0                          # episode i starts from reset(seed + i); default 0
+      set: cartpole-2d                 # optional: also a named uncertainty set's grid (set_points per dimension,
+      set_points: 10                   #   default 10; see `robustdrl params ENV --sets`)
+      search: {budget: 2000}           # optional, with set: a worst-case search over it (also
+                                       #   episodes_per_candidate, default 10; fresh_episodes, default 100)
     algos:
       - algo: qrdqn
         config: cartpole               # default: the algo's config named after the env
@@ -62,7 +66,8 @@ from robustdrl.errors import InvalidInputError
 
 TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers")
 ALGO_KEYS = ("algo", "config", "label", "alpha", "penalize", "steps", "seeds", "overrides")
-EVALUATION_KEYS = ("param", "values", "episodes", "seed")
+EVALUATION_KEYS = ("param", "values", "episodes", "seed", "set", "set_points", "search")
+SEARCH_KEYS = ("budget", "episodes_per_candidate", "fresh_episodes")
 QUICK_KEYS = ("seeds", "steps", "alpha", "penalize", "values", "episodes")
 # A tier may also swap configs (``configs: {tqc: tqc-default}``) and say how it departs from the
 # full study (``description``, shown in reports).
@@ -79,6 +84,21 @@ class EvaluationSpec:
     values: tuple[float, ...]
     episodes: int = 20
     seed: int = 0
+    set_name: str | None = None  # a named uncertainty set, evaluated on its grid as well
+    set_points: int = 10
+    search_budget: int | None = None  # a worst-case search over the set, with this many episodes
+    search_episodes: int = 10  # per candidate
+    search_fresh: int = 100
+
+    def to_json(self) -> dict[str, Any]:
+        """The fields, leaving out the optional set and search ones when unused (so the normal form
+        of an experiment without them is what it always was)."""
+        data = {**dataclasses.asdict(self), "values": list(self.values)}
+        if self.set_name is None:
+            data = {k: v for k, v in data.items() if not k.startswith(("set_", "search_"))}
+        elif self.search_budget is None:
+            data = {k: v for k, v in data.items() if not k.startswith("search_")}
+        return data
 
 
 @dataclass(frozen=True)
@@ -119,7 +139,7 @@ class Cell:
 
     def to_json(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
-        data["evaluation"]["values"] = list(self.evaluation.values)
+        data["evaluation"] = self.evaluation.to_json()
         data["cell_id"] = self.cell_id
         return data
 
@@ -156,7 +176,7 @@ class Experiment:
             "description": self.description,
             "quick": self.quick,
             "envs": list(self.envs),
-            "evaluation": {**dataclasses.asdict(self.evaluation), "values": list(self.evaluation.values)},
+            "evaluation": self.evaluation.to_json(),
             "algos": [{**dataclasses.asdict(a), "alphas": list(a.alphas), "penalize": list(a.penalize),
                        "seeds": list(a.seeds)} for a in self.algos],
             "cells": [c.cell_id for c in self.cells()],
@@ -354,6 +374,7 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
     values = check.values(ev["values"], "evaluation.values")
     episodes = check.integer(ev.get("episodes", 20), "evaluation.episodes", 1)
     eval_seed = check.integer(ev.get("seed", 0), "evaluation.seed", 0)
+    extras = _set_and_search(check, ev)
 
     if quick and tier not in (None, "quick"):
         raise InvalidInputError(f"--quick and --tier {tier} are exclusive: --quick is the tier 'quick'")
@@ -397,10 +418,12 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
                         check.fail(f"{key}[{j}]", str(exc))
             for j, spec in enumerate(algos):
                 _check_agent(check, spec, f"algos[{j}]", env_id, env)
+            if extras:
+                _check_set(check, extras, env_id, env)
         finally:
             env.close()
 
-    full_evaluation = EvaluationSpec(param, values, episodes, eval_seed)
+    full_evaluation = EvaluationSpec(param, values, episodes, eval_seed, **extras)
     seen: dict[str, int] = {}
     for env_id in envs:
         for j, spec in enumerate(algos):
@@ -425,7 +448,7 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
                     env.close()
         values = q_values or values
         episodes = reduction.get("episodes") or episodes
-    evaluation = EvaluationSpec(param, values, episodes, eval_seed)
+    evaluation = EvaluationSpec(param, values, episodes, eval_seed, **extras)
     experiment = Experiment(name, description, tuple(envs), tuple(algos), evaluation, source, tier == "quick",
                             tier, reduction.get("description", ""))
     ids = [c.cell_id for c in experiment.cells()]
@@ -434,6 +457,41 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
                    "makes two algos entries give the same cells; give them distinct labels")
 
     return experiment
+
+
+def _set_and_search(check: _Checker, ev: dict[str, Any]) -> dict[str, Any]:
+    """The optional ``set``, ``set_points`` and ``search`` keys of ``evaluation:`` as EvaluationSpec fields."""
+    if "set" not in ev:
+        for key in ("set_points", "search"):
+            if key in ev:
+                check.fail(f"evaluation.{key}", "needs evaluation.set (a named uncertainty set)")
+        return {}
+    extras: dict[str, Any] = {"set_name": check.string(ev["set"], "evaluation.set"),
+                              "set_points": check.integer(ev.get("set_points", 10), "evaluation.set_points", 2)}
+    if "search" in ev:
+        search = check.mapping(ev["search"], "evaluation.search", SEARCH_KEYS, required=("budget",))
+        extras["search_budget"] = check.integer(search["budget"], "evaluation.search.budget", 1)
+        extras["search_episodes"] = check.integer(search.get("episodes_per_candidate", 10),
+                                                  "evaluation.search.episodes_per_candidate", 1)
+        extras["search_fresh"] = check.integer(search.get("fresh_episodes", 100), "evaluation.search.fresh_episodes", 2)
+    return extras
+
+
+def _check_set(check: _Checker, extras: dict[str, Any], env_id: str, env: Any) -> None:
+    """The set exists for the env, its bounds are valid there, and the search budget is enough."""
+    from robustdrl.envs.params import get_uncertainty_set
+    from robustdrl.search import plan_budget
+
+    try:
+        chosen = get_uncertainty_set(extras["set_name"], env_id)
+        chosen.check(env.family, env_id)
+    except InvalidInputError as exc:
+        check.fail("evaluation.set", str(exc))
+    if extras.get("search_budget") is not None:
+        try:
+            plan_budget(extras["search_budget"], len(chosen.bounds), extras["search_episodes"])
+        except InvalidInputError as exc:
+            check.fail("evaluation.search.budget", str(exc))
 
 
 def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], steps: int | None) -> AlgoSpec:

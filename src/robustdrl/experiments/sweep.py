@@ -33,12 +33,14 @@ from typing import Any
 
 from robustdrl.errors import InvalidInputError
 from robustdrl.experiments.spec import Cell, Experiment, load_experiment
-from robustdrl.experiments.worker import EVALUATION_FILE, STAGING_PREFIX, is_complete
+from robustdrl.experiments.worker import EVALUATION_FILE, SEARCH_FILE, SET_FILE, STAGING_PREFIX, is_complete
 
 BACKENDS = ("local", "ray")
 EXPERIMENT_FILE = "experiment.json"
 RESULTS_CSV = "results.csv"
 RESULTS_PARQUET = "results.parquet"
+SET_RESULTS_CSV = "set_results.csv"  # with evaluation.set: every cell's set-grid rows + cell_id
+SEARCH_CSV = "search.csv"  # with evaluation.search: one row per cell
 FAILURES_CSV = "failures.csv"
 LOCK_FILE = ".lock"
 REBUILD_EVERY_S = 30.0
@@ -241,7 +243,43 @@ def rebuild_results(experiment: Experiment, out: Path) -> int:
     buffer = io.BytesIO()
     table.to_parquet(buffer, index=False)
     runs.atomic_write_bytes(out / RESULTS_PARQUET, buffer.getvalue())
+    rebuild_set_results(experiment, out)
     return len(table)
+
+
+def _search_row(cell: Cell, data: dict[str, Any]) -> dict[str, Any]:
+    row: dict[str, Any] = {"cell_id": cell.cell_id, "env": cell.env, "algo": cell.algo, "alpha": cell.alpha,
+                           "penalize": cell.penalize, "seed": cell.seed, "set": data["set_name"]}
+    row.update({f"found_{k}": v for k, v in data["params"].items()})
+    row.update({key: data[key] for key in ("search_mean", "fresh_mean", "episodes", "episodes_to_best", "grid_points",
+                                           "grid_episodes", "grid_mean", "grid_fresh_mean", "fresh_episodes")})
+    row["fresh_ci_low"], row["fresh_ci_high"] = data["fresh_ci"]
+    row.update({f"grid_{k}": v for k, v in data["grid_params"].items()})
+    row["grid_fresh_ci_low"], row["grid_fresh_ci_high"] = data["grid_fresh_ci"]
+    return row
+
+
+def rebuild_set_results(experiment: Experiment, out: Path) -> None:
+    """set_results.csv and search.csv from the complete cells that have them (none: no file)."""
+    import pandas as pd
+
+    from robustdrl import runs
+
+    if experiment.evaluation.set_name is None:
+        return
+    frames, searches = [], []
+    for cell in experiment.cells():
+        folder = out / "cells" / cell.cell_id
+        if not is_complete(folder):
+            continue
+        if (folder / SET_FILE).is_file():
+            frames.append(pd.read_csv(folder / SET_FILE, dtype={"algo": str, "penalize": str}).assign(cell_id=cell.cell_id))
+        if (folder / SEARCH_FILE).is_file():
+            searches.append(_search_row(cell, json.loads((folder / SEARCH_FILE).read_text())))
+    if frames:
+        runs.atomic_write_text(out / SET_RESULTS_CSV, pd.concat(frames, ignore_index=True).to_csv(index=False))
+    if searches:
+        runs.atomic_write_text(out / SEARCH_CSV, pd.DataFrame(searches).to_csv(index=False))
 
 
 def write_failures(out: Path, failures: dict[str, str]) -> None:

@@ -23,6 +23,8 @@ from typing import Any
 
 MARKER = "complete.json"
 EVALUATION_FILE = "evaluation.csv"
+SET_FILE = "set_evaluation.csv"  # with evaluation.set: the set's grid, one column per parameter
+SEARCH_FILE = "search.json"  # with evaluation.search: the worst-case search's result
 CELL_FILE = "cell.json"
 ERROR_FILE = "error.txt"
 STAGING_PREFIX = ".staging-"
@@ -66,8 +68,30 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, seconds: float) -> None:
-    """Stage the run folder + evaluation rows + marker, then rename the folder into place."""
+def set_outputs(agent: Any, cell: dict[str, Any]) -> dict[str, str]:
+    """The optional uncertainty-set files of a cell: its set's grid and the worst-case search."""
+    from robustdrl.envs.params import get_uncertainty_set
+    from robustdrl.evaluation import evaluate_robustness
+    from robustdrl.search import worst_case_search
+
+    ev = cell["evaluation"]
+    if ev.get("set_name") is None:
+        return {}
+    chosen = get_uncertainty_set(ev["set_name"], cell["env"])
+    grid = evaluate_robustness(agent, cell["env"], chosen.grid(ev["set_points"]), episodes=ev["episodes"],
+                               seed=ev["seed"], backend="auto")
+    files = {SET_FILE: grid.to_csv(index=False)}
+    if ev.get("search_budget") is not None:
+        result = worst_case_search(agent, chosen, budget=ev["search_budget"], episodes_per_candidate=ev["search_episodes"],
+                                   seed=ev["seed"], fresh_episodes=ev["search_fresh"], env_id=cell["env"])
+        data = {k: v for k, v in result.to_dict().items() if k != "history"}
+        files[SEARCH_FILE] = json.dumps(data, indent=2, sort_keys=True) + "\n"
+    return files
+
+
+def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, seconds: float,
+               extras: dict[str, str] | None = None) -> None:
+    """Stage the run folder + evaluation rows (+ set files) + marker, then rename the folder into place."""
     from robustdrl import runs
 
     final = cells_dir / cell["cell_id"]
@@ -75,6 +99,8 @@ def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, se
     try:
         agent.save(staging)
         runs.atomic_write_text(staging / EVALUATION_FILE, table.to_csv(index=False))
+        for name, text in (extras or {}).items():
+            runs.atomic_write_text(staging / name, text)
         runs.atomic_write_json(staging / CELL_FILE, cell)
         runs.atomic_write_json(staging / MARKER, {"rows": len(table), "seconds": round(seconds, 3),
                                                    "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
@@ -138,13 +164,14 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
                 agent = result.to_agent(index)
                 agent.config_name = cell["config"]
                 rows = table[table["seed"] == cell["seed"]].reset_index(drop=True)
-                write_cell(cells_path, cell, agent, rows, seconds)
+                write_cell(cells_path, cell, agent, rows, seconds, set_outputs(agent, cell))
                 statuses.append({"cell_id": cell["cell_id"], "ok": True, "seconds": seconds})
         else:
             (cell,) = cells
             agent, table = _host_cell(cell)
+            extras = set_outputs(agent, cell)
             seconds = time.perf_counter() - started
-            write_cell(cells_path, cell, agent, table, seconds)
+            write_cell(cells_path, cell, agent, table, seconds, extras)
             statuses.append({"cell_id": cell["cell_id"], "ok": True, "seconds": seconds})
     except Exception as exc:  # recorded, the sweep goes on
         text = traceback.format_exc()

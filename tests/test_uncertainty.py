@@ -179,8 +179,9 @@ def test_search_core_spends_at_most_its_budget():
 
     result = search_objective(objective, {"a": (0.0, 1.0)}, budget=333, episodes_per_candidate=3, seed=1,
                               fresh_episodes=10)
-    population, generations = plan_budget(333, 1, 3)
-    assert result.episodes == population * (generations + 1) * 3 <= 333
+    plan = plan_budget(333, 1, 3)
+    assert result.episodes == plan.episodes(3) == sum(calls[:-3]) <= 333  # the last three: fresh and grid
+    assert plan.finalists == 5 and plan.extra == 13 and result.candidates == plan.population * (plan.generations + 1)
     assert result.params["a"] == pytest.approx(0.2, abs=0.01)
     assert result.grid_points == 111 and result.grid_episodes == 333
     with pytest.raises(InvalidInputError, match="budget"):

@@ -7,18 +7,23 @@ that sits between its points. :func:`worst_case_search` spends the same kind of 
 - *Common random numbers*: every candidate is scored on the same episode seeds (``seed + i``), so
   two candidates differ only by their physics, not by their initial states; the search compares
   like with like, and the same call gives the same answer.
-- *A fixed budget*: ``budget`` episodes in all. With ``m`` episodes per candidate, the population
-  ``P`` (Latin hypercube start) and the generations are chosen so that ``P × (generations + 1) × m``
-  does not exceed it; there is no polishing step (it would spend episodes outside the count) and no
-  early stop (a plateau, e.g. CartPole's 500 everywhere, is not a reason to stop looking).
-- *Fresh episodes*: the minimum of noisy means is biased low (the winner's curse), so the return at
-  the point found is re-estimated on ``fresh_episodes`` episodes with other seeds, with a 95 %
-  percentile-bootstrap CI. The grid of the same budget (``k = ⌊(budget / m)^(1/d)⌋``) is scored the
-  same way: its worst point on the search seeds, then on the fresh ones.
+- *A fixed budget*: ``budget`` episodes in all (:class:`SearchPlan`). 80 % go to differential
+  evolution: with ``m`` episodes per candidate, a population ``P`` (a Latin hypercube whose first
+  rows are the box's corners, where worst cases of physics often sit) and as many generations as
+  ``P × (generations + 1) × m`` allows; no polishing step (it would spend episodes outside the count)
+  and no early stop (a plateau, e.g. CartPole's 500 everywhere, is not a reason to stop looking).
+- *Finalists*: the minimum of many noisy means is biased low and often won by luck on the search's
+  seeds (the winner's curse), so the remaining 20 % re-score the five best candidates on more seeds
+  (the same for all five); the answer is the lowest mean over all of a finalist's episodes.
+- *Fresh episodes*: the return at the point found is re-estimated on ``fresh_episodes`` episodes
+  with other seeds, with a 95 % percentile-bootstrap CI. The grid of the same budget
+  (``k = ⌊(budget / m)^(1/d)⌋`` values per dimension) is scored the same way: its worst point on the
+  search seeds, then on the fresh ones.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import numbers
 from collections.abc import Callable, Mapping, Sequence
@@ -42,11 +47,11 @@ class SearchResult:
     set_name: str
     bounds: dict[str, tuple[float, float]]
     params: dict[str, float]  # the worst physics found
-    search_mean: float  # its mean return on the search's seeds
+    search_mean: float  # its mean return on the search's seeds (all its episodes, finalists' included)
     fresh_mean: float  # ... and on fresh seeds, with a 95 % CI
     fresh_ci: tuple[float, float]
     episodes: int  # spent by the search (at most the budget)
-    episodes_to_best: int  # spent when the search first scored the point it reports
+    episodes_to_best: int  # spent by differential evolution when it first scored the point reported
     candidates: int
     episodes_per_candidate: int
     budget: int
@@ -73,17 +78,37 @@ def _check_int(value: Any, name: str, minimum: int) -> int:
     return int(value)
 
 
-def plan_budget(budget: int, dims: int, episodes_per_candidate: int) -> tuple[int, int]:
-    """(population, generations after the first) spending at most ``budget`` episodes."""
+REFINE_FRACTION = 0.2  # of the budget spent re-scoring the best candidates on more seeds
+FINALISTS = 5
+
+
+@dataclass(frozen=True)
+class SearchPlan:
+    """How a budget is spent: ``population × (generations + 1) × m`` episodes of differential
+    evolution, then ``extra`` more episodes for each of the ``finalists`` best candidates."""
+
+    population: int
+    generations: int
+    finalists: int
+    extra: int
+
+    def episodes(self, episodes_per_candidate: int) -> int:
+        return self.population * (self.generations + 1) * episodes_per_candidate + self.finalists * self.extra
+
+
+def plan_budget(budget: int, dims: int, episodes_per_candidate: int) -> SearchPlan:
+    """The plan spending at most ``budget`` episodes, or a one-line error when it is too small."""
     budget = _check_int(budget, "the search budget", 1)
-    candidates = budget // episodes_per_candidate
+    extra = int(budget * REFINE_FRACTION) // FINALISTS
+    candidates = (budget - FINALISTS * extra) // episodes_per_candidate
     population = max(5, min(10 * dims, candidates // 8))
     if candidates < 2 * population:
+        needed = math.ceil(2 * population * episodes_per_candidate / (1 - REFINE_FRACTION))
         raise InvalidInputError(
-            f"a budget of {budget} episodes at {episodes_per_candidate} per candidate allows {candidates} candidates; "
-            f"the search needs at least {2 * population} (a budget >= {2 * population * episodes_per_candidate})"
+            f"a budget of {budget} episodes at {episodes_per_candidate} per candidate is too small: the search needs "
+            f"at least {2 * population} candidates (a budget >= {needed})"
         )
-    return population, candidates // population - 1
+    return SearchPlan(population, candidates // population - 1, FINALISTS if extra else 0, extra)
 
 
 def _fresh(objective: Objective, point: dict[str, float], seeds: list[int]) -> tuple[float, tuple[float, float]]:
@@ -94,15 +119,47 @@ def _fresh(objective: Objective, point: dict[str, float], seeds: list[int]) -> t
     return float(returns.mean()), (low, high)
 
 
-def minimize_return(objective: Objective, bounds: Mapping[str, tuple[float, float]], budget: int,
-                    episodes_per_candidate: int = 10, seed: int = 0) -> tuple[dict[str, float], float, list[dict[str, float]]]:
-    """Differential evolution on the mean return over the search seeds; (best point, its mean, history)."""
-    from scipy.optimize import differential_evolution
+def _start_population(box: list[tuple[float, float]], population: int, seed: int) -> np.ndarray:
+    """A Latin hypercube, its first rows replaced by the box's corners when they are at most half of
+    it: worst cases of physics often sit at the extremes, which mutation reaches only by chance."""
     from scipy.stats import qmc
+
+    lows, highs = np.array([b[0] for b in box]), np.array([b[1] for b in box])
+    start = qmc.scale(qmc.LatinHypercube(d=len(box), rng=np.random.default_rng(seed)).random(population), lows, highs)
+    corners = np.array(list(itertools.product(*box)), np.float64)
+    if len(corners) <= population // 2:
+        start[:len(corners)] = corners
+    return start
+
+
+def _refine(objective: Objective, history: list[dict[str, float]], names: list[str], plan: SearchPlan,
+            seeds: list[int], episodes_per_candidate: int) -> tuple[dict[str, float], float]:
+    """The finalists (best distinct candidates) re-scored on ``plan.extra`` more seeds, the same for
+    all; the answer is the lowest mean over all their episodes (a guard against the winner's curse)."""
+    ranked = sorted(history, key=lambda row: row["mean"])
+    finalists: dict[tuple[float, ...], dict[str, float]] = {}
+    for row in ranked:
+        finalists.setdefault(tuple(row[n] for n in names), row)
+        if len(finalists) == plan.finalists:
+            break
+    points = [{n: row[n] for n in names} for row in finalists.values()]
+    extra = np.asarray(objective(points, seeds), np.float64).mean(axis=1)
+    m, e = episodes_per_candidate, plan.extra
+    pooled = [(m * row["mean"] + e * x) / (m + e) for row, x in zip(finalists.values(), extra, strict=True)]
+    best = int(np.argmin(pooled))
+    return points[best], float(pooled[best])
+
+
+def minimize_return(objective: Objective, bounds: Mapping[str, tuple[float, float]], budget: int,
+                    episodes_per_candidate: int = 10, seed: int = 0
+                    ) -> tuple[dict[str, float], float, list[dict[str, float]], int]:
+    """Differential evolution on the mean return over the search seeds, then the finalists re-scored;
+    (the point, its mean over all its episodes, every candidate scored, episodes spent)."""
+    from scipy.optimize import differential_evolution
 
     names = list(bounds)
     box = [tuple(map(float, bounds[n])) for n in names]
-    population, generations = plan_budget(budget, len(names), episodes_per_candidate)
+    plan = plan_budget(budget, len(names), episodes_per_candidate)
     seeds = [seed + i for i in range(episodes_per_candidate)]
     history: list[dict[str, float]] = []
 
@@ -112,12 +169,17 @@ def minimize_return(objective: Objective, bounds: Mapping[str, tuple[float, floa
         history.extend({**p, "mean": float(m)} for p, m in zip(points, means, strict=True))
         return means
 
-    lows, highs = np.array([b[0] for b in box]), np.array([b[1] for b in box])
-    start = qmc.scale(qmc.LatinHypercube(d=len(names), rng=np.random.default_rng(seed)).random(population), lows, highs)
-    differential_evolution(mean_returns, box, maxiter=generations, init=start, polish=False, tol=0, atol=-1.0,
-                           updating="deferred", vectorized=True, rng=np.random.default_rng(seed))
-    best = min(history, key=lambda row: row["mean"])
-    return {n: best[n] for n in names}, best["mean"], history
+    # tol=0 with a negative atol: never stop early (a plateau is not convergence); polish would spend
+    # episodes outside the plan.
+    differential_evolution(mean_returns, box, maxiter=plan.generations, init=_start_population(box, plan.population, seed),
+                           polish=False, tol=0, atol=-1.0, updating="deferred", vectorized=True,
+                           rng=np.random.default_rng(seed))
+    if plan.finalists == 0:
+        best = min(history, key=lambda row: row["mean"])
+        return {n: best[n] for n in names}, best["mean"], history, plan.episodes(episodes_per_candidate)
+    extra_seeds = [seed + episodes_per_candidate + j for j in range(plan.extra)]
+    point, mean = _refine(objective, history, names, plan, extra_seeds, episodes_per_candidate)
+    return point, mean, history, plan.episodes(episodes_per_candidate)
 
 
 def _grid_worst(objective: Objective, bounds: Mapping[str, tuple[float, float]], budget: int,
@@ -145,14 +207,14 @@ def search_objective(objective: Objective, bounds: Mapping[str, tuple[float, flo
     seed = _check_int(seed, "seed", 0)
     budget = _check_int(budget, "the search budget", 1)
     bounds = {n: (float(lo), float(hi)) for n, (lo, hi) in bounds.items()}
-    params, search_mean, history = minimize_return(objective, bounds, budget, episodes_per_candidate, seed)
+    params, search_mean, history, spent = minimize_return(objective, bounds, budget, episodes_per_candidate, seed)
     fresh_seeds = [seed + FRESH_SEED_OFFSET + i for i in range(fresh_episodes)]
     fresh_mean, fresh_ci = _fresh(objective, params, fresh_seeds)
     k, grid_params, grid_mean = _grid_worst(objective, bounds, budget, episodes_per_candidate, seed)
     grid_fresh_mean, grid_fresh_ci = _fresh(objective, grid_params, fresh_seeds)
-    to_best = (next(i for i, row in enumerate(history) if row["mean"] == search_mean) + 1) * episodes_per_candidate
+    first = next(i for i, row in enumerate(history) if all(row[n] == v for n, v in params.items()))
     return SearchResult(env, set_name, bounds, params, search_mean, fresh_mean, fresh_ci,
-                        len(history) * episodes_per_candidate, to_best, len(history), episodes_per_candidate, budget, seed,
+                        spent, (first + 1) * episodes_per_candidate, len(history), episodes_per_candidate, budget, seed,
                         k, k ** len(bounds) * episodes_per_candidate, grid_params, grid_mean, grid_fresh_mean,
                         grid_fresh_ci, fresh_episodes, history)
 
@@ -235,4 +297,4 @@ def worst_case_search(policy: Any, uncertainty_set: Any, budget: int = 2000, epi
     return search_objective(objective, bounds, budget, episodes_per_candidate, seed, fresh_episodes, env_id, set_name)
 
 
-__all__ = ["SearchResult", "minimize_return", "parse_bounds", "plan_budget", "search_objective", "worst_case_search"]
+__all__ = ["SearchPlan", "SearchResult", "minimize_return", "parse_bounds", "plan_budget", "search_objective", "worst_case_search"]

@@ -3,7 +3,10 @@
 The paper's claims are about robustness: train at nominal physics, then run 20 episodes at every
 value of a grid of perturbed physics and plot return against the value. :func:`evaluate_robustness`
 runs the whole grid at once (one env per (value, episode), stepped together, one batched policy call
-per step) and returns a tidy table; :func:`summarize` and :func:`summarize_curves` reduce it.
+per step) and returns a tidy table; :func:`summarize` and :func:`summarize_curves` reduce it. It
+also takes several parameters at once and evaluates the product of their values (one column per
+parameter), e.g. a named uncertainty set's grid (:mod:`robustdrl.envs.params`); the worst case
+*between* grid points is :mod:`robustdrl.search`'s job.
 
 A *policy* is one of our agents, a run folder path, an object with an SB3-style
 ``.predict(obs, deterministic=True)``, or any callable ``obs -> action`` — so policies trained with
@@ -293,7 +296,7 @@ def episode_returns(policy: Any, env_id: str, points: Sequence[Mapping[str, floa
     """
     from robustdrl.envs import make_env
 
-    fixed = {k: v for k, v in dict(fixed or {}).items()}
+    fixed = dict(fixed or {})
     if uses_jax(policy, env_id, backend):
         from robustdrl.fastpath import evaluate_points
 

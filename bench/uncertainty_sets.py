@@ -5,7 +5,7 @@ episodes (differential evolution, 10 episodes per candidate, the same seeds for 
 and both worst points re-estimated on 100 fresh episodes (other seeds). Writes, under --out
 (default docs/results/uncertainty_sets/):
 
-    <env>_grid.csv        every grid episode (tidy, one column per parameter)
+    <env>_grid.csv.gz     every grid episode (tidy, one column per parameter)
     <env>_search.json     every search result (the candidates' history left out)
     <env>_heatmap.png     mean return over the set, one panel per model
     worst_cases.md        the worst-case table
@@ -17,6 +17,7 @@ Run: nice -n 5 python bench/uncertainty_sets.py [--out DIR] [--skip-gymnasium-ti
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import time
 from pathlib import Path
@@ -28,7 +29,7 @@ from robustdrl.agents.base import Agent
 from robustdrl.envs.params import get_uncertainty_set
 from robustdrl.evaluation import _bootstrap_ci, episode_returns, evaluate_robustness, summarize_curves
 from robustdrl.plots import plot_heatmap
-from robustdrl.runs import atomic_write_json, atomic_write_text
+from robustdrl.runs import atomic_write_bytes, atomic_write_json, atomic_write_text
 from robustdrl.search import FRESH_SEED_OFFSET, worst_case_search
 
 MODELS = {
@@ -112,7 +113,7 @@ def main() -> None:
         table = pd.concat(grids, ignore_index=True)
         table.loc[table["algo"] == "ppo", "alpha"] = np.nan  # no α to speak of: no "α=0" label
         stem = env_id.split("-")[0].lower()
-        atomic_write_text(args.out / f"{stem}_grid.csv", table.to_csv(index=False))
+        atomic_write_bytes(args.out / f"{stem}_grid.csv.gz", gzip.compress(table.to_csv(index=False).encode(), mtime=0))
         atomic_write_json(args.out / f"{stem}_search.json", env_rows)
         x, y = get_uncertainty_set(set_name).names
         plot_heatmap(table, args.out / f"{stem}_heatmap.png", x, y)

@@ -228,6 +228,20 @@ def test_heatmap_is_written_atomically(tmp_path, monkeypatch):
         plot_heatmap(_two_agents(), tmp_path / "x.png", "pole_length", "gravity")
 
 
+def test_heatmap_of_a_three_parameter_grid_holds_the_third_at_nominal_or_given():
+    rows = [{"env": "Hopper-v5", "algo": "tqc", "alpha": 0.0, "penalize": "both", "seed": 0,
+             "param": "a_scale,b_scale,c_scale", "a_scale": a, "b_scale": b, "c_scale": c, "episode": 0,
+             "return": 100 * c + a + b, "length": 1}
+            for a in (0.5, 1.0) for b in (0.5, 2.0) for c in (0.5, 0.9, 3.0)]
+    table = pd.DataFrame(rows)
+    at_nominal = heatmap_figure(table, "a_scale", "b_scale").axes[0].collections[0].get_array()
+    assert np.all((np.asarray(at_nominal) >= 90) & (np.asarray(at_nominal) < 94))  # c = 0.9, nearest 1
+    given = heatmap_figure(table, "a_scale", "b_scale", fixed={"c_scale": 3.0}).axes[0].collections[0].get_array()
+    assert np.asarray(given).min() >= 300
+    with pytest.raises(InvalidInputError, match="not on the grid"):
+        heatmap_figure(table, "a_scale", "b_scale", fixed={"c_scale": 2.0})
+
+
 # ----------------------------------------------------------------------------------------------
 # Command line
 # ----------------------------------------------------------------------------------------------

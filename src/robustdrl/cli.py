@@ -226,7 +226,7 @@ def evaluate(
     set_name: Annotated[str | None, typer.Option(help="A named uncertainty set (see `robustdrl params ENV --sets`).")] = None,
     points: Annotated[int, typer.Option(help="Grid values per dimension of --set-name (>= 2).")] = 10,
     backend: Annotated[str, typer.Option(help="gymnasium, jax (JAX-native envs) or auto.")] = "gymnasium",
-    out: Annotated[Path | None, typer.Option(help="CSV file for the tidy per-episode table (with --param).")] = None,
+    out: Annotated[Path | None, typer.Option(help="CSV file for the tidy per-episode table (with --param or --set-name).")] = None,
 ) -> None:
     """Evaluate a run at nominal physics, or over a grid of perturbed physics with --param or --set-name."""
     from robustdrl.evaluation import evaluate_robustness, uses_jax

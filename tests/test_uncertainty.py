@@ -338,11 +338,15 @@ def test_experiment_with_a_set_and_a_search_reaches_the_report(tmp_path):
     assert (report / "set_heatmap.png").is_file()
 
 
-def test_experiments_without_a_set_keep_their_normal_form():
+def test_experiments_without_a_set_keep_their_normal_form(tmp_path):
     from robustdrl.experiments import load_experiment
 
-    spec = load_experiment("cartpole")
+    path = tmp_path / "plain.yaml"
+    path.write_text("\n".join(line for line in SET_EXPERIMENT.splitlines()
+                               if not line.strip().startswith(("set", "search"))) + "\n")
+    spec = load_experiment(path)
     assert set(spec.to_json()["evaluation"]) == {"param", "values", "episodes", "seed"}
+    assert set(spec.cells()[0].to_json()["evaluation"]) == {"param", "values", "episodes", "seed"}
 
 
 @pytest.mark.parametrize("evaluation, match", [

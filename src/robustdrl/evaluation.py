@@ -283,7 +283,6 @@ def _resolve_policy(policy: Any, env_id: str | None, env_params: dict[str, Any] 
 
 def check_physics(policy: Any, env_id: str, fixed: Mapping[str, Any], axes: Mapping[str, Sequence[float]]) -> None:
     """The env id, the fixed params and every value of every axis, before any episode runs."""
-    from robustdrl.agents.base import Agent
     from robustdrl.envs import make_env
 
     probe = make_env(env_id, **fixed)

@@ -186,10 +186,71 @@ def test_cli_refuses_a_corrupted_checkpoint_and_keeps_it(tmp_path, capsys):
     assert (partial / CHECKPOINT_FILE).exists() and not out.exists()
 
 
-def test_cli_refuses_checkpoints_on_the_fast_path(tmp_path):
-    assert run(["train", "--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "1000", "--backend", "jax",
-                "--checkpoint-every", "100", "--out", str(tmp_path / "r")]) == 2
-    assert not any(tmp_path.iterdir())
+def test_cli_fast_path_killed_by_sigkill_resumes_exactly(tmp_path):
+    fast = ["train", "--algo", "qrdqn", "--env", "CartPole-v1", "--config", "cartpole", "--alpha", "1",
+            "--steps", "6000", "--seed", "1", "--backend", "jax", "--no-progress", "--set", "learning_starts=1000"]
+    assert run([*fast, "--out", str(tmp_path / "reference")]) == 0
+    out, partial = tmp_path / "run", tmp_path / ".run.partial"
+    command = [sys.executable, "-c", "from robustdrl.cli import main; main()", *fast, "--out", str(out),
+               "--checkpoint-every", "1000"]
+    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while not (partial / CHECKPOINT_FILE).exists() and child.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.kill(child.pid, signal.SIGKILL)
+    finally:
+        child.wait()
+    assert (partial / CHECKPOINT_FILE).exists() and not out.exists()
+    assert read_checkpoint(partial / CHECKPOINT_FILE)[1]["next_phase"] < 6000
+    assert run([*fast, "--out", str(out), "--backend", "gymnasium", "--resume"]) == 2  # the other loop's checkpoint
+    assert run([*fast, "--out", str(out), "--checkpoint-every", "1000", "--resume"]) == 0
+    from safetensors.numpy import load_file
+
+    left, right = load_file(tmp_path / "reference" / "model.safetensors"), load_file(out / "model.safetensors")
+    for name in left:
+        np.testing.assert_array_equal(left[name], right[name], err_msg=name)
+    assert metrics_rows(tmp_path / "reference") == metrics_rows(out)
+
+
+FAST_CASES = {
+    "qrdqn": ("qrdqn", "CartPole-v1", "cartpole", [0.0, 1.0], 3000, 500, {"learning_starts": 1000}),
+    "tqc": ("tqc", "Pendulum-v1", "tqc-default", [0.0, 1.0], 300, 60,
+            {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}),
+    "sac": ("sac", "Pendulum-v1", "sac-default", [0.0], 300, 60,
+            {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}),
+    "ppo": ("ppo", "CartPole-v1", "ppo-cartpole", [0.0], 4096, 1024, {"n_steps": 64}),
+}
+
+
+@pytest.mark.parametrize("case", sorted(FAST_CASES))
+def test_fast_path_chunked_and_resumed_runs_equal_the_one_shot_run(case, tmp_path, monkeypatch):
+    import robustdrl.fastpath as fastpath
+
+    algo, env, config, alphas, steps, every, overrides = FAST_CASES[case]
+    kwargs = dict(seeds=[0, 1], alphas=alphas, total_timesteps=steps, group_size=2, **overrides)
+    reference = fastpath.train_many(algo, env, config, **kwargs)
+    path = tmp_path / CHECKPOINT_FILE
+    original, written = fastpath._write_fast_checkpoint, []
+
+    def write_then_die(*args):
+        original(*args)
+        written.append(1)
+        if len(written) == 2:
+            raise Interrupted
+
+    monkeypatch.setattr(fastpath, "_write_fast_checkpoint", write_then_die)
+    with pytest.raises(Interrupted):
+        fastpath.train_many(algo, env, config, checkpoint=path, checkpoint_every=every, **kwargs)
+    monkeypatch.setattr(fastpath, "_write_fast_checkpoint", original)
+    resumed = fastpath.train_many(algo, env, config, checkpoint=path, checkpoint_every=every, **kwargs)
+    for name, left in flatten_pytree(reference.states).items():
+        np.testing.assert_array_equal(left, flatten_pytree(resumed.states)[name], err_msg=name)
+    np.testing.assert_array_equal(reference.curve_returns, resumed.curve_returns)
+    np.testing.assert_array_equal(reference.curve_episodes, resumed.curve_episodes)
+    with pytest.raises(CheckpointError, match="another run"):
+        fastpath.train_many(algo, env, config, checkpoint=path, checkpoint_every=every,
+                            **{**kwargs, "seeds": [0, 2]})
 
 
 # ----------------------------------------------------------------------------------------------

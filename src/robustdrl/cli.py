@@ -92,10 +92,8 @@ def train(
     _pin_cores(cores)
     agent = _build_agent(algo, env, alpha, penalize, seed, config, set_ or [])
     use_jax = _use_fast_path(backend, algo, env)
-    if use_jax and (checkpoint_every or resume):
-        fail("--checkpoint-every and --resume need the Gymnasium host loop: add --backend gymnasium")
     partial = out.parent / f".{out.name}.partial"
-    agent = _resume_or_start(agent, partial, steps, resume, checkpoint_every)
+    agent = _resume_or_start(agent, partial, steps, resume, use_jax)
     out.parent.mkdir(parents=True, exist_ok=True)
     checkpointed = bool(checkpoint_every or resume)
     if checkpointed:
@@ -172,9 +170,10 @@ def _use_fast_path(backend: str, algo: str, env: str) -> bool:
     return backend == "jax" or (backend == "auto" and fast_ok and algo in AUTO_FAST_ALGOS)
 
 
-def _resume_or_start(agent: Any, partial: Path, steps: int, resume: bool, checkpoint_every: int) -> Any:
+def _resume_or_start(agent: Any, partial: Path, steps: int, resume: bool, use_jax: bool) -> Any:
     """The agent of the checkpoint in ``partial`` with ``--resume`` (checked to be this run), else
-    ``agent``; a checkpoint left there is never discarded silently."""
+    ``agent``; a checkpoint left there is never discarded silently. On the fast path ``train_many``
+    resumes (and checks) the checkpoint itself."""
     from robustdrl.checkpoint import read_checkpoint
 
     checkpoint = partial / CHECKPOINT_FILE
@@ -186,6 +185,10 @@ def _resume_or_start(agent: Any, partial: Path, steps: int, resume: bool, checkp
         fail(f"{partial} holds a checkpoint of an interrupted run: pass --resume to continue it, "
              "or delete the folder to start again")
     _, meta = read_checkpoint(checkpoint)
+    if use_jax or "fast" in meta:
+        if not use_jax or "fast" not in meta:
+            fail(f"the checkpoint in {partial} was written by the other backend; use the same --backend")
+        return agent
     mismatch = _checkpoint_mismatch(agent.describe(), meta, steps)
     if mismatch:
         fail(f"the checkpoint in {partial} is of another run ({mismatch}); use that run's arguments, "
@@ -207,6 +210,10 @@ def _checkpoint_mismatch(wanted: dict[str, Any], meta: dict[str, Any], steps: in
     return ""
 
 
+# A resumed fast-path run without --checkpoint-every keeps checkpointing at this interval.
+DEFAULT_FAST_CHECKPOINT_EVERY = 10_000
+
+
 def _train_agent(agent: Any, steps: int, use_jax: bool, folder: Path, progress: bool,
                  checkpoint_every: int | None) -> Any:
     """Train on the chosen loop; the host loop logs (and checkpoints) into ``folder``."""
@@ -218,8 +225,10 @@ def _train_agent(agent: Any, steps: int, use_jax: bool, folder: Path, progress: 
     if progress:
         typer.echo(f"training {agent.algo} on {agent.env_id} with the fully jitted JAX loop (one compiled program)...",
                    err=True)
+    checkpoint = folder / CHECKPOINT_FILE if checkpoint_every or (folder / CHECKPOINT_FILE).exists() else None
     result = train_many(agent.algo, agent.env_id, agent.config, seeds=[agent.seed], alphas=[agent.alpha],
-                        penalize=agent.penalize, total_timesteps=steps)
+                        penalize=agent.penalize, total_timesteps=steps, checkpoint=checkpoint,
+                        checkpoint_every=checkpoint_every or DEFAULT_FAST_CHECKPOINT_EVERY)
     trained = result.to_agent(0)
     trained.config_name = agent.config_name
     write_tensorboard(folder, trained.metrics)

@@ -96,7 +96,7 @@ def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[
             key = (cell.env, cell.algo, cell.config, cell.label, cell.steps,
                    json.dumps(cell.overrides, sort_keys=True), cell.alpha, cell.penalize)
             if key not in groups:
-                groups[key] = {"kind": "fast", "cells": []}
+                groups[key] = {"kind": "fast", "cells": [], "checkpoint_every": checkpoint_every}
                 units.append(groups[key])
             groups[key]["cells"].append(cell.to_json())
         else:

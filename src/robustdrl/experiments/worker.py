@@ -23,6 +23,9 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from robustdrl.checkpoint import CHECKPOINT_FILE
+from robustdrl.experiments.spec import DEFAULT_CHECKPOINT_EVERY
+
 MARKER = "complete.json"
 EVALUATION_FILE = "evaluation.csv"
 SET_FILE = "set_evaluation.csv"  # with evaluation.set: the set's grid, one column per parameter
@@ -155,7 +158,6 @@ def _cell_agent(cell: dict[str, Any], checkpoint: Path):
 
 
 def _host_cell(cell: dict[str, Any], cells_dir: Path, checkpoint_every: int | None):
-    from robustdrl.checkpoint import CHECKPOINT_FILE
     from robustdrl.evaluation import evaluate_robustness
 
     partial = partial_folder(cells_dir, cell["cell_id"])
@@ -185,9 +187,13 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
             from robustdrl.fastpath import evaluate_many, train_many
 
             first = cells[0]
+            partial = partial_folder(cells_path, first["cell_id"])
+            partial.mkdir(exist_ok=True)
             result = train_many(first["algo"], first["env"], first["config"],
                                 agents=[{"seed": c["seed"], "alpha": c["alpha"], "penalize": c["penalize"]} for c in cells],
-                                total_timesteps=first["steps"], **first["overrides"])
+                                total_timesteps=first["steps"], checkpoint=partial / CHECKPOINT_FILE,
+                                checkpoint_every=unit.get("checkpoint_every") or DEFAULT_CHECKPOINT_EVERY,
+                                **first["overrides"])
             ev = first["evaluation"]
             table = evaluate_many(result, ev["param"], list(ev["values"]), episodes=ev["episodes"], seed=ev["seed"])
             seconds = (time.perf_counter() - started) / len(cells)
@@ -199,6 +205,7 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
                 rows = table[table["seed"] == cell["seed"]].reset_index(drop=True)
                 write_cell(cells_path, cell, agent, rows, seconds, set_outputs(agent, cell))
                 statuses.append({"cell_id": cell["cell_id"], "ok": True, "seconds": seconds})
+            shutil.rmtree(partial, ignore_errors=True)
         else:
             (cell,) = cells
             agent, table, resumed_from = _host_cell(cell, cells_path, unit.get("checkpoint_every"))

@@ -54,8 +54,11 @@ nav:
   - Results:
       - CartPole: results/cartpole.md
       - Acrobot: results/acrobot.md
+      - Hopper: results/hopper.md
+      - Uncertainty sets: results/uncertainty_sets.md
       - CartPole report: results/cartpole_report.md
       - Acrobot report: results/acrobot_report.md
+      - Hopper report: results/hopper_report.md
   - Pretrained models: pretrained.md
   - Benchmarks: benchmarks.md
   - API reference:
@@ -66,4 +69,5 @@ nav:
       - experiments: api/experiments.md
       - fastpath: api/fastpath.md
       - risk: api/risk.md
+      - checkpoint: api/checkpoint.md
       - report: api/report.md

@@ -71,7 +71,7 @@ tiers:
     ("tiers: {small: {configs: {dqn: x}}}", "tiers.small.configs.dqn: unknown key"),
     ("tiers: {small: {bogus: 1}}", "tiers.small.bogus: unknown key"),
     ("tiers: {quick: {steps: 5}}", "tiers.quick: tier names"),
-    ("tiers: {small: {values: [9.0]}}", "tiers.small.values[0]"),
+    ("tiers: {small: {values: [50.0]}}", "tiers.small.values[0]"),
     ("tiers: []", "tiers: must be a non-empty mapping"),
 ])
 def test_bad_tiers_are_refused_naming_the_key(tmp_path, section, message):

@@ -381,6 +381,26 @@ class Agent:
             bar = tqdm(total=total_timesteps, desc=f"{self.algo} {self.env_id or ''}", unit="step", smoothing=0.1)
         return writer, bar
 
+    def _show_progress(self, bar: Any, done: int) -> None:
+        if bar is None:
+            return
+        bar.update(done - bar.n)
+        if self.metrics:
+            bar.set_postfix(ret=f"{self.metrics[-1]['episode_return']:.1f}", refresh=False)
+
+    @staticmethod
+    def _close_logging(writer: Any, bar: Any) -> None:
+        if bar is not None:
+            bar.close()
+        if writer is not None:
+            writer.close()
+
+    def _checkpoint_into(self, log_dir: str | Path, loop: Any, started: float) -> None:
+        """The run folder so far and a resumable checkpoint, into ``log_dir``."""
+        loop.elapsed = time.perf_counter() - started
+        self.save(log_dir)
+        self.save_checkpoint(Path(log_dir) / CHECKPOINT_FILE, loop)
+
     # -- evaluation ------------------------------------------------------------------------------
 
     def evaluate(self, episodes: int = 20, seed: int = 0, env_id: str | None = None) -> dict[str, Any]:
@@ -498,21 +518,13 @@ class OffPolicyAgent(Agent):
                 self._collect_step(loop, act_key, pending, writer, started)
                 if (self.num_timesteps - loop.start_step) % self.config.train_freq == 0 or self.num_timesteps == loop.end:
                     self._store_and_train(loop, pending, writer)
-                    if bar is not None:
-                        bar.update(self.num_timesteps - bar.n)
-                        if self.metrics:
-                            bar.set_postfix(ret=f"{self.metrics[-1]['episode_return']:.1f}", refresh=False)
+                    self._show_progress(bar, self.num_timesteps - loop.start_step)
                 if callback is not None and (self.num_timesteps - loop.start_step) % callback_every == 0:
                     callback(self)
                 if not any(pending.values()) and checkpoints.due(self.num_timesteps):
-                    loop.elapsed = time.perf_counter() - started
-                    self.save(log_dir)
-                    self.save_checkpoint(Path(log_dir) / CHECKPOINT_FILE, loop)
+                    self._checkpoint_into(log_dir, loop, started)
         finally:
-            if bar is not None:
-                bar.close()
-            if writer is not None:
-                writer.close()
+            self._close_logging(writer, bar)
         jax.block_until_ready(self.state)
         return self
 

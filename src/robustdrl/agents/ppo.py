@@ -53,7 +53,6 @@ from flax import struct
 from jax import Array
 
 from robustdrl.agents.base import Agent, CheckpointSchedule, check_checkpoint_every
-from robustdrl.checkpoint import CHECKPOINT_FILE
 from robustdrl.configs import check_fields, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.networks import ACTIVATIONS, MLP
@@ -620,19 +619,11 @@ class PPO(Agent):
             while self.num_timesteps - loop.start_step < loop.total_timesteps:
                 rollout = self._collect_rollout(loop, buffers, writer, started)
                 self._update_on(loop, rollout, writer)
-                if bar is not None:
-                    bar.update(min(self.num_timesteps - loop.start_step, loop.total_timesteps) - bar.n)
-                    if self.metrics:
-                        bar.set_postfix(ret=f"{self.metrics[-1]['episode_return']:.1f}", refresh=False)
+                self._show_progress(bar, min(self.num_timesteps - loop.start_step, loop.total_timesteps))
                 if checkpoints.due(self.num_timesteps):
-                    loop.elapsed = time.perf_counter() - started
-                    self.save(log_dir)
-                    self.save_checkpoint(Path(log_dir) / CHECKPOINT_FILE, loop)
+                    self._checkpoint_into(log_dir, loop, started)
         finally:
-            if bar is not None:
-                bar.close()
-            if writer is not None:
-                writer.close()
+            self._close_logging(writer, bar)
         self.last_train_metrics = loop.last_metrics
         jax.block_until_ready(self.state)
         return self

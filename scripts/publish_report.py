@@ -1,0 +1,62 @@
+"""Publish a sweep's report under docs/results/: ``NAME_report.md`` and its figures as ``NAME_*.png``.
+
+    python scripts/publish_report.py results/hopper-cpu hopper
+
+Runs ``robustdrl report`` into a temporary folder, then copies ``report.md`` (its image links
+renamed) and the PNG figures next to the other results pages.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from robustdrl.report import make_report
+from robustdrl.runs import atomic_write_bytes, atomic_write_text
+
+DOCS = Path(__file__).resolve().parent.parent / "docs" / "results"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("sweep", type=Path)
+    parser.add_argument("name")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = make_report(args.sweep, Path(scratch) / "report")
+        text = (folder / "report.md").read_text()
+        figures = sorted(p.name for p in folder.glob("*.png"))
+        for figure in figures:
+            text = re.sub(rf"\]\({re.escape(figure)}\)", f"]({args.name}_{figure})", text)
+            atomic_write_bytes(DOCS / f"{args.name}_{figure}", (folder / figure).read_bytes())
+        text = text.replace(f"`{args.sweep / 'results.csv'}`", f"`{args.sweep}/results.csv`")
+        atomic_write_text(DOCS / f"{args.name}_report.md", text)
+        print(f"wrote {DOCS / f'{args.name}_report.md'} and {len(figures)} figures\n")
+        print(summary_table(pd.read_csv(folder / "summary.csv")))
+    return 0
+
+
+def _cell(row: pd.Series, column: str) -> str:
+    low, high = row[f"{column}_ci_low"], row[f"{column}_ci_high"]
+    ci = "" if pd.isna(low) else f" [{low:.1f}, {high:.1f}]"
+    return f"{row[f'{column}_iqm']:.1f}{ci}"
+
+
+def summary_table(summary: pd.DataFrame) -> str:
+    """The results pages' table: nominal, worst-case and grid-mean return per agent (IQM [95% CI])."""
+    lines = ["| agent | seeds | nominal return | worst case over the grid | mean over the grid |",
+             "| --- | ---: | --- | --- | --- |"]
+    for _, row in summary.iterrows():
+        agent = row["algo"].upper() if row["penalize"] == "none" else f"{row['algo'].upper()} α = {row['alpha']:g}"
+        lines.append(f"| {agent} | {row['seeds']} | {_cell(row, 'nominal')} | {_cell(row, 'worst')} | "
+                     f"{_cell(row, 'grid_mean')} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -26,6 +26,7 @@ from robustdrl.configs import (
 )
 from robustdrl.errors import InvalidInputError, RunFolderError
 from robustdrl.replay import ReplayBuffer, replay_add, replay_init, transitions_from_numpy
+from robustdrl.risk import DEFAULT_RISK, check_risk_param, risk_measure
 
 METRIC_FIELDS = ["step", "episode", "episode_return", "episode_length", "loss", "exploration", "time"]
 
@@ -100,10 +101,18 @@ class Agent:
         observation_space: gym.Space | None = None,
         action_space: gym.Space | None = None,
         env_params: dict[str, Any] | None = None,
+        risk: str | None = None,
+        risk_param: float | None = None,
         **overrides: Any,
     ) -> None:
-        self.alpha = check_alpha(alpha)
         self.penalize = check_penalize(penalize)
+        if risk is not None:
+            if not self.uses_risk and risk != DEFAULT_RISK:
+                raise InvalidInputError(f"{self.algo} has no return distribution: risk measures need qrdqn or tqc, "
+                                        f"got risk {risk!r}")
+            risk_measure(risk)
+            if self.uses_risk:
+                overrides = {**overrides, "risk": risk}
         if not isinstance(seed, int | np.integer) or isinstance(seed, bool) or seed < 0:
             raise InvalidInputError(f"seed must be an integer >= 0, got {seed!r}")
         self.seed = int(seed)
@@ -121,11 +130,22 @@ class Agent:
         default_name = self.default_config_name(self.env_id)
         self.config_name, base_config = resolve_named_config(config, self.named_configs, self.config_class, default_name)
         self.config = replace_config(base_config, overrides) if overrides else base_config
+        self.alpha = resolve_risk_param(self.risk, alpha, risk_param)
         self.num_timesteps = 0
         self.metrics: list[dict[str, Any]] = []
         self._dummy_key = jax.random.PRNGKey(0)
         self._build()
         self.state = self._init_state(jax.random.PRNGKey(self.seed))
+
+    @property
+    def risk(self) -> str:
+        """The risk measure's name (``mean_std`` for ξ_α = mean − α·std, and for agents without one)."""
+        return getattr(self.config, "risk", DEFAULT_RISK)
+
+    @property
+    def risk_param(self) -> float:
+        """The measure's parameter: α for mean − α·std, β for CVaR, η for the others."""
+        return self.alpha
 
     # -- hooks -----------------------------------------------------------------------------------
 
@@ -272,6 +292,21 @@ class Agent:
         if env_id is None:
             raise InvalidInputError("evaluate needs an env id: this agent was built from an unregistered env instance")
         return evaluate_policy(self, env_id, episodes=episodes, seed=seed, env_params=self.env_params)
+
+
+def resolve_risk_param(risk: str, alpha: Any, risk_param: Any) -> float:
+    """The parameter of measure ``risk``: ``risk_param`` if given, else ``alpha``, checked for it.
+
+    ``alpha`` keeps its meaning (α ≥ 0 of mean − α·std) and is the leaf every measure's parameter
+    lives in, so ``risk_param`` is its other name; giving both with different values is refused.
+    """
+    if risk_param is None:
+        param = alpha
+    else:
+        if alpha not in (0, 0.0) and alpha != risk_param:
+            raise InvalidInputError(f"give the {risk} parameter once: alpha={alpha!r} and risk_param={risk_param!r}")
+        param = risk_param
+    return check_alpha(param) if risk == DEFAULT_RISK else check_risk_param(risk, param)
 
 
 def agent_class(algo: str) -> type[Agent]:

@@ -5,7 +5,8 @@ The paper's discrete algorithm (appendix B.2 and C of the seed): a quantile-regr
 
     ξ_α(θ(s, a)) = mean_m θ_m(s, a) − α · std_m θ_m(s, a)                       (paper §4, ξ)
 
-instead of the mean. Network θ(s) ∈ R^{|A|×M} with M atoms at τ_m = (2m − 1)/(2M); target network θ̄.
+instead of the mean. ``QRDQNConfig.risk`` swaps ξ_α for another measure of :mod:`robustdrl.risk`
+(CVaR_β, Wang(η), power(η), CPW(η): eq. D there); α then holds that measure's parameter. Network θ(s) ∈ R^{|A|×M} with M atoms at τ_m = (2m − 1)/(2M); target network θ̄.
 
 Where the penalty applies is chosen by ``penalize`` (the paper's ablation, appendix C):
 
@@ -14,7 +15,8 @@ Where the penalty applies is chosen by ``penalize`` (the paper's ablation, appen
 - ``test``: the evaluation policy is argmax_a ξ_α(θ(s, a)).
 - ``both``: the paper's algorithm ("full penalization"); ``none``: plain QR-DQN.
 
-α = 0 (or ``penalize="none"``) is plain QR-DQN exactly. The loss is the quantile Huber loss summed
+α = 0 (or ``penalize="none"``) is plain QR-DQN exactly; for the other measures ``penalize="none"``
+uses their neutral parameter, the mean up to float rounding. The loss is the quantile Huber loss summed
 over the current quantiles and averaged over the target atoms (Dabney et al., eq. 10).
 Bootstrapping goes through time-limit truncations and stops only at ``terminated``.
 
@@ -38,12 +40,20 @@ from flax import struct
 from jax import Array
 
 from robustdrl.agents.base import OffPolicyAgent
-from robustdrl.configs import check_alpha, check_penalize, require
+from robustdrl.configs import check_penalize, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.losses import quantile_huber_loss
 from robustdrl.networks import QuantileQNetwork
 from robustdrl.replay import ReplayBuffer, Transition, replay_gather, replay_sample_indices
-from robustdrl.risk import quantile_fractions, quantile_mean, risk_adjusted_value
+from robustdrl.risk import (
+    DEFAULT_RISK,
+    check_risk_param,
+    neutral_param,
+    quantile_fractions,
+    quantile_mean,
+    risk_measure,
+    risk_value,
+)
 
 
 @dataclass(frozen=True)
@@ -64,6 +74,8 @@ class QRDQNConfig:
       comes from: 128 gradient steps every 256 env steps (24.6k updates in 50k steps). Acrobot: 4
       gradient steps every 4 env steps, as in the table.
     - *GAE λ 0.95 in the QR-DQN column* has no meaning for a value-based method and is ignored.
+    - ``risk`` (not in the paper): the measure the greedy steps rank actions by, a name in
+      :data:`robustdrl.risk.RISK_MEASURES`; ``mean_std`` (the paper's ξ_α) by default.
     - Exploration (not in the tables): RL Zoo's linear ε schedule (CartPole 1 → 0.04 over 16% of
       training; Acrobot 1 → 0.1 over 12%), learning starts 1000 (CartPole) / 0 (Acrobot), and
       sb3-contrib's optimiser defaults: Adam ε = 0.01 / batch_size, no gradient clipping.
@@ -87,8 +99,10 @@ class QRDQNConfig:
     exploration_final_eps: float = 0.04
     max_grad_norm: float | None = None
     adam_eps: float | None = None
+    risk: str = DEFAULT_RISK
 
     def __post_init__(self) -> None:
+        risk_measure(self.risk)
         require(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate}")
         require(self.buffer_size >= 1, f"buffer_size must be >= 1, got {self.buffer_size}")
         require(self.learning_starts >= 0, f"learning_starts must be >= 0, got {self.learning_starts}")
@@ -140,18 +154,21 @@ CONFIGS: dict[str, QRDQNConfig] = {
 
 @struct.dataclass
 class RiskParams:
-    """Effective α per phase: α where ``penalize`` applies, 0 elsewhere. Leaves, so they vmap."""
+    """The risk measure's parameter per phase (α for mean − α·std): the parameter where ``penalize``
+    applies, the measure's neutral one (α = 0) elsewhere. Leaves, so they vmap."""
 
     alpha_train: Array
     alpha_test: Array
 
 
-def risk_params(alpha: float, penalize: str) -> RiskParams:
-    alpha = check_alpha(alpha)
+def risk_params(alpha: float, penalize: str, risk: str = DEFAULT_RISK) -> RiskParams:
+    """Per-phase parameters of measure ``risk`` at parameter ``alpha`` (checked for that measure)."""
+    alpha = check_risk_param(risk, alpha)
     check_penalize(penalize)
+    neutral = neutral_param(risk)
     return RiskParams(
-        alpha_train=jnp.float32(alpha if penalize in ("train", "both") else 0.0),
-        alpha_test=jnp.float32(alpha if penalize in ("test", "both") else 0.0),
+        alpha_train=jnp.float32(alpha if penalize in ("train", "both") else neutral),
+        alpha_test=jnp.float32(alpha if penalize in ("test", "both") else neutral),
     )
 
 
@@ -179,23 +196,26 @@ def make_optimizer(config: QRDQNConfig) -> optax.GradientTransformation:
 
 
 def init(key: Array, obs_shape: tuple[int, ...], n_actions: int, config: QRDQNConfig,
-         alpha: float = 0.0, penalize: str = "both") -> QRDQNState:
-    """Fresh agent state: online and target networks equal, Adam moments zero."""
+         alpha: float | None = None, penalize: str = "both") -> QRDQNState:
+    """Fresh agent state: online and target networks equal, Adam moments zero; ``alpha`` is the
+    measure's parameter (None: its neutral one, α = 0 for mean − α·std)."""
+    alpha = neutral_param(config.risk) if alpha is None else alpha
     init_key, state_key = jax.random.split(key)
     params = make_network(config, n_actions).init(init_key, jnp.zeros((1, *obs_shape), jnp.float32))
     return QRDQNState(
         params=params,
         target_params=jax.tree.map(jnp.copy, params),  # distinct buffers, so the state can be donated
         opt_state=make_optimizer(config).init(params),
-        risk=risk_params(alpha, penalize),
+        risk=risk_params(alpha, penalize, config.risk),
         key=state_key,
         n_updates=jnp.int32(0),
     )
 
 
-def greedy_action(quantiles: Array, alpha: Array) -> Array:
-    """argmax_a ξ_α(θ(s, a)) for quantiles of shape (..., |A|, M)."""
-    return jnp.argmax(risk_adjusted_value(quantiles, alpha), axis=-1)
+def greedy_action(quantiles: Array, alpha: Array, risk: str = DEFAULT_RISK) -> Array:
+    """argmax_a ρ(θ(s, a)) for quantiles of shape (..., |A|, M): ρ = ξ_α by default, else measure
+    ``risk`` at parameter ``alpha``."""
+    return jnp.argmax(risk_value(quantiles, alpha, risk), axis=-1)
 
 
 def act(state: QRDQNState, obs: Array, key: Array, *, explore: bool, epsilon: Array | float = 0.0,
@@ -207,8 +227,8 @@ def act(state: QRDQNState, obs: Array, key: Array, *, explore: bool, epsilon: Ar
     """
     quantiles = make_network(config, n_actions).apply(state.params, obs)
     if not explore:
-        return greedy_action(quantiles, state.risk.alpha_test)
-    greedy = greedy_action(quantiles, state.risk.alpha_train)
+        return greedy_action(quantiles, state.risk.alpha_test, config.risk)
+    greedy = greedy_action(quantiles, state.risk.alpha_train, config.risk)
     explore_key, action_key = jax.random.split(key)
     random_actions = jax.random.randint(action_key, greedy.shape, 0, n_actions)
     use_random = jax.random.uniform(explore_key, greedy.shape) < epsilon
@@ -223,7 +243,7 @@ def td_target(target_params: Any, batch: Transition, alpha_train: Array, config:
     bootstraps through it.
     """
     next_quantiles = make_network(config, n_actions).apply(target_params, batch.next_obs)  # (B, A, M)
-    next_action = greedy_action(next_quantiles, alpha_train)
+    next_action = greedy_action(next_quantiles, alpha_train, config.risk)
     next_atoms = jnp.take_along_axis(next_quantiles, next_action[:, None, None], axis=1)[:, 0]
     not_done = 1.0 - batch.terminated.astype(jnp.float32)
     targets = batch.reward[:, None] + config.gamma * not_done[:, None] * next_atoms
@@ -312,11 +332,14 @@ class QRDQN(OffPolicyAgent):
     >>> model = QRDQN("CartPole-v1", alpha=1.0, penalize="both", seed=0, config="cartpole")
     >>> model.learn(50_000)
     >>> action = model.predict(obs, deterministic=True)
+    >>> cvar = QRDQN("CartPole-v1", risk="cvar", risk_param=0.25, seed=0)
 
     Args:
       env: a Gymnasium env id or an env instance with a ``Discrete`` action space.
       alpha: the penalty α ≥ 0 of ξ_α = mean − α·std.
       penalize: where ξ_α replaces the mean: ``none``, ``train``, ``test`` or ``both`` (the paper's).
+      risk, risk_param: another measure of :mod:`robustdrl.risk` and its parameter (β, η) in place
+        of ξ_α (``risk`` is the config field of that name).
       seed: seeds the network initialisation, exploration, replay sampling and env resets.
       config: a name in :data:`CONFIGS`, a :class:`QRDQNConfig`, or None for the config named after
         the env family (``acrobot`` for Acrobot, otherwise ``cartpole``).
@@ -347,7 +370,7 @@ class QRDQN(OffPolicyAgent):
         net = make_network(config, n_actions)
         # Host-side policy calls take only (params, α, obs): a small pytree keeps the per-step
         # dispatch cost down (the full state with optimiser moments costs ~3x more to pass).
-        self._greedy = jax.jit(lambda params, alpha, obs: greedy_action(net.apply(params, obs), alpha))
+        self._greedy = jax.jit(lambda params, alpha, obs: greedy_action(net.apply(params, obs), alpha, config.risk))
         self._train_phase = jax.jit(
             lambda state, buffer, n_target: train_phase(
                 state, buffer, n_target, n_updates=config.updates_per_phase, config=config, n_actions=n_actions),
@@ -356,7 +379,7 @@ class QRDQN(OffPolicyAgent):
 
     def _init_state(self, key: Array) -> QRDQNState:
         # One compiled program instead of Flax's op-by-op initialisation (dozens of tiny compiles).
-        risk = risk_params(self.alpha, self.penalize)
+        risk = risk_params(self.alpha, self.penalize, self.config.risk)
         fresh = jax.jit(lambda k: init(k, self.obs_shape, int(self.action_space.n), self.config))(key)
         return fresh.replace(risk=risk)
 

@@ -54,7 +54,7 @@ from robustdrl.errors import InvalidInputError
 from robustdrl.losses import quantile_huber_loss
 from robustdrl.networks import CriticEnsemble, SquashedGaussianActor, sample_squashed
 from robustdrl.replay import ReplayBuffer, Transition, replay_gather, replay_sample_indices
-from robustdrl.risk import quantile_fractions, risk_adjusted_value
+from robustdrl.risk import DEFAULT_RISK, neutral_param, quantile_fractions, risk_measure, risk_value
 
 # The paper's α grids (seed appendix B.1): "α is chosen in {0,1,...,5} for Hopper-v3 and Walker2d-v3
 # whereas values of α are chosen smaller in {0,0.1,0.5,1,1.5,2}" for HalfCheetah-v3.
@@ -144,14 +144,19 @@ class TQCConfig(SoftActorCriticConfig):
     - ``tqc-default``: sb3-contrib's ``TQC`` defaults (2 critics of 256:256, 25 atoms, drop 2, lr
       3e-4 constant, batch 256, buffer 1e6, learning starts 100, train freq 1, 1 gradient step,
       τ 0.005, γ 0.99, learned temperature from 1, H = −dim(A)).
+
+    ``risk`` (not in the paper) names the measure of :mod:`robustdrl.risk` the actor maximises,
+    ``mean_std`` (ξ_α) by default; α then holds that measure's parameter.
     """
 
     n_quantiles: int = 25
     drop_per_critic: int = 2
     kappa: float = 1.0
+    risk: str = DEFAULT_RISK
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        risk_measure(self.risk)
         require(self.n_quantiles >= 1, f"n_quantiles must be >= 1, got {self.n_quantiles}")
         require(0 <= self.drop_per_critic < self.n_quantiles,
                 f"drop_per_critic must be in [0, n_quantiles), got {self.drop_per_critic} with n_quantiles={self.n_quantiles}")
@@ -246,13 +251,15 @@ class CriticHead:
     - ``target_atoms(next_q)`` → the atoms z of the target at (s', a'), shape (B, K), before the
       entropy term and the Bellman backup.
     - ``critic_loss(q, targets)`` → scalar loss of the online critics' output against (B, K) targets.
-    - ``actor_value(q, alpha)`` → (B,) the value the actor maximises at (s, a ~ π).
+    - ``actor_value(q, alpha)`` → (B,) the value the actor maximises at (s, a ~ π): for TQC the
+      measure ``risk`` at parameter α (ξ_α by default) of each critic's atoms.
     """
 
     n_quantiles: int
     n_keep: int  # K
     kappa: float = 1.0
     kind: str = "tqc"
+    risk: str = DEFAULT_RISK
 
     def target_atoms(self, next_q: Array) -> Array:
         if self.kind == "tqc":
@@ -272,13 +279,13 @@ class CriticHead:
 
     def actor_value(self, q: Array, alpha: Array) -> Array:
         if self.kind == "tqc":
-            # (1/C) Σ_c ξ_α(θ_c(s, a)) on the untruncated atoms.
-            return risk_adjusted_value(q, alpha).mean(axis=-1)
+            # (1/C) Σ_c ξ_α(θ_c(s, a)) on the untruncated atoms (or ρ(θ_c) of another measure).
+            return risk_value(q, alpha, self.risk).mean(axis=-1)
         return q[..., 0].min(axis=-1)
 
 
 def tqc_head(config: TQCConfig) -> CriticHead:
-    return CriticHead(config.n_quantiles, config.n_target_atoms, config.kappa, "tqc")
+    return CriticHead(config.n_quantiles, config.n_target_atoms, config.kappa, "tqc", config.risk)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -573,6 +580,8 @@ class TQC(SoftActorCriticAgent):
     Args:
       env: a Gymnasium env id or an env instance with a bounded 1-D ``Box`` action space.
       alpha: the penalty α ≥ 0 of ξ_α = mean − α·std in the actor's objective (0: plain TQC).
+      risk, risk_param: another measure of :mod:`robustdrl.risk` and its parameter in place of ξ_α,
+        e.g. ``risk="cvar", risk_param=0.25`` (``risk`` is the config field of that name).
       penalize: ``both`` (default) or ``train`` — the penalty acts only through the actor's training
         loss, the evaluation policy being the actor's mean action; ``none`` trains plain TQC
         whatever α; ``test`` alone has no meaning for TQC and is refused.
@@ -597,7 +606,8 @@ class TQC(SoftActorCriticAgent):
 
     @property
     def effective_alpha(self) -> float:
-        return 0.0 if self.penalize == "none" else self.alpha
+        """The actor's parameter: α (or β, η), the measure's neutral one with ``penalize="none"``."""
+        return neutral_param(self.config.risk) if self.penalize == "none" else self.alpha
 
     @staticmethod
     def default_config_name(env_id: str | None) -> str:

@@ -47,6 +47,11 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return overrides
 
 
+def risk_text(agent: Any) -> str:
+    """``alpha=1`` for mean - alpha*std (as before), ``risk=cvar param=0.25`` for another measure."""
+    return f"alpha={agent.alpha:g}" if agent.risk == "mean_std" else f"risk={agent.risk} param={agent.alpha:g}"
+
+
 def load_policy(run: str):
     """A run folder (or a ``pretrained:`` name) as an agent."""
     from robustdrl.agents.base import Agent
@@ -60,6 +65,11 @@ def train(
     env: Annotated[str, typer.Option(help="Gymnasium env id, e.g. CartPole-v1.")] = "CartPole-v1",
     alpha: Annotated[float, typer.Option(help="Penalty alpha >= 0 of mean - alpha*std.")] = 0.0,
     penalize: Annotated[str, typer.Option(help="Where the penalty applies: none, train, test, both.")] = "both",
+    risk: Annotated[str, typer.Option(
+        help="Risk measure of qrdqn/tqc: mean_std (mean - alpha*std), cvar, wang, power, cpw.")] = "mean_std",
+    risk_param: Annotated[float | None, typer.Option(
+        help="Its parameter: cvar beta in (0, 1]; wang/power eta (< 0 averse); cpw eta >= 0.28 (1: the mean). "
+             "For mean_std, another name for --alpha.")] = None,
     config: Annotated[str | None, typer.Option(help="Named config (default: the one named after the env).")] = None,
     steps: Annotated[int, typer.Option(help="Env steps to train for (> 0).")] = 50_000,
     seed: Annotated[int, typer.Option(help="Random seed (>= 0).")] = 0,
@@ -104,9 +114,10 @@ def train(
         fail(f"--backend must be auto, jax or gymnasium; got {backend!r}")
     agent_cls = agent_class(algo)
     overrides = parse_overrides(set_ or [])
-    # Building the agent validates env id, action space, config name, overrides, alpha and penalize
-    # before anything is written.
-    agent = agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **overrides)
+    # Building the agent validates env id, action space, config name, overrides, the risk measure,
+    # its parameter and penalize before anything is written.
+    agent = agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, risk=risk,
+                      risk_param=risk_param, **overrides)
     fast_ok = algo in FAST_ALGOS and is_native(env)
     if backend == "jax" and not fast_ok:
         fail(f"--backend jax needs a JAX-native env ({', '.join(sorted(['CartPole-v1', 'Acrobot-v1', 'Pendulum-v1']))}) "
@@ -119,7 +130,7 @@ def train(
         if use_jax:
             if progress:
                 typer.echo(f"training {algo} on {env} with the fully jitted JAX loop (one compiled program)...", err=True)
-            result = train_many(algo, env, agent.config, seeds=[seed], alphas=[alpha], penalize=penalize,
+            result = train_many(algo, env, agent.config, seeds=[seed], alphas=[agent.alpha], penalize=penalize,
                                 total_timesteps=steps)
             config_name = agent.config_name
             agent = result.to_agent(0)
@@ -180,7 +191,7 @@ def evaluate(
         if json_:
             typer.echo(json.dumps(result))
         else:
-            typer.echo(f"{result['env']} {result.get('algo', '')} alpha={result.get('alpha')}: "
+            typer.echo(f"{result['env']} {result.get('algo', '')} {risk_text(agent)}: "
                        f"mean return {result['mean']:.2f} +- {result['std']:.2f} over {episodes} episodes")
         return
     from robustdrl.evaluation import evaluate_robustness, parse_values, summarize, summarize_curves
@@ -210,7 +221,7 @@ def evaluate(
                                "curves": json.loads(curves.to_json(orient="records")), "out": str(target)}))
     else:
         columns = ["value", "episodes", "mean", "std", "ci_low", "ci_high", "iqm", "normalized_mean"]
-        typer.echo(f"{agent.env_id} {agent.algo} alpha={agent.alpha:g} penalize={agent.penalize}: return against {param}")
+        typer.echo(f"{agent.env_id} {agent.algo} {risk_text(agent)} penalize={agent.penalize}: return against {param}")
         typer.echo(summary[columns].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
         curve = curves.iloc[0]
         typer.echo(f"worst mean {curve['worst_mean']:.2f} at {param}={curve['worst_value']:g}; "

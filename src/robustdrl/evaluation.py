@@ -27,11 +27,12 @@ import numpy as np
 import pandas as pd
 
 from robustdrl.errors import InvalidInputError
+from robustdrl.risk import DEFAULT_RISK
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
 
-RESULT_COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "episode", "return", "length"]
-CURVE_KEYS = ["env", "algo", "alpha", "penalize", "param"]
+RESULT_COLUMNS = ["env", "algo", "alpha", "risk", "penalize", "seed", "param", "value", "episode", "return", "length"]
+CURVE_KEYS = ["env", "algo", "alpha", "risk", "penalize", "param"]
 POINT_KEYS = [*CURVE_KEYS, "value"]
 
 
@@ -42,7 +43,8 @@ def as_batch_policy(policy: Any) -> tuple[BatchPolicy, dict[str, Any]]:
     if isinstance(policy, str | Path):
         policy = Agent.load(policy)
     if isinstance(policy, Agent):
-        meta = {"algo": policy.algo, "alpha": policy.alpha, "penalize": policy.penalize, "seed": policy.seed}
+        meta = {"algo": policy.algo, "alpha": policy.alpha, "risk": policy.risk, "penalize": policy.penalize,
+                "seed": policy.seed}
         return policy._policy_action, meta
     if hasattr(policy, "predict"):
         def predict_batch(obs: np.ndarray) -> np.ndarray:
@@ -202,9 +204,10 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str, values: Seq
       env_params: the other parameters, held fixed over the grid; by default the agent's training
         params (nominal physics for other policies).
 
-    Returns one row per episode: ``env, algo, alpha, penalize, seed, param, value, episode, return,
-    length``. ``algo, alpha, penalize, seed`` describe the run (``seed`` is its training seed) and are
-    missing (NaN) for policies that are not ours. Every input is checked before any episode runs.
+    Returns one row per episode: ``env, algo, alpha, risk, penalize, seed, param, value, episode,
+    return, length``. ``algo, alpha, risk, penalize, seed`` describe the run (``seed`` is its training
+    seed; ``alpha`` the parameter of the measure ``risk``) and are missing (NaN) for policies that are
+    not ours. Every input is checked before any episode runs.
     """
     from robustdrl.agents.base import Agent
     from robustdrl.envs import make_env
@@ -252,6 +255,7 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str, values: Seq
         "env": [env_id] * n,
         "algo": [meta.get("algo")] * n,
         "alpha": np.full(n, meta.get("alpha", np.nan), np.float64),
+        "risk": [meta.get("risk")] * n,
         "penalize": [meta.get("penalize")] * n,
         "seed": np.full(n, meta["seed"], np.int64) if "seed" in meta else np.full(n, np.nan),
         "param": [param] * n,
@@ -266,6 +270,14 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str, values: Seq
 # ----------------------------------------------------------------------------------------------
 # Summaries
 # ----------------------------------------------------------------------------------------------
+
+
+def with_risk_column(table: pd.DataFrame) -> pd.DataFrame:
+    """``table`` with a ``risk`` column: tables written before measures other than mean − α·std
+    existed have none, and their runs are all mean − α·std."""
+    if "risk" in table.columns:
+        return table
+    return table.assign(risk=DEFAULT_RISK)
 
 
 def _require_columns(table: pd.DataFrame, columns: Sequence[str], what: str = "the table") -> None:
@@ -302,6 +314,7 @@ def summarize(table: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 
     """
     from scipy import stats
 
+    table = with_risk_column(table)
     _require_columns(table, POINT_KEYS + ["return"])
     rng = np.random.default_rng(seed)
     rows = []
@@ -326,6 +339,7 @@ def summarize(table: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 
 def summarize_curves(table: pd.DataFrame) -> pd.DataFrame:
     """Per curve (env, algo, alpha, penalize, param): the worst and best mean over the grid and where,
     and the mean over the grid (every value weighted equally) — the paper's robustness in one number."""
+    table = with_risk_column(table)
     _require_columns(table, POINT_KEYS + ["return"])
     means = table.groupby(POINT_KEYS, dropna=False, sort=True)["return"].mean().reset_index(name="mean")
     rows = []
@@ -346,5 +360,5 @@ def summarize_curves(table: pd.DataFrame) -> pd.DataFrame:
 
 __all__ = [
     "RESULT_COLUMNS", "as_batch_policy", "evaluate_policy", "evaluate_robustness", "parse_values", "run_episodes",
-    "summarize", "summarize_curves",
+    "summarize", "summarize_curves", "with_risk_column",
 ]

@@ -36,6 +36,7 @@ from robustdrl.configs import check_alpha, check_penalize
 from robustdrl.envs.native import NativeEnv, make_native
 from robustdrl.errors import InvalidInputError
 from robustdrl.replay import Transition, replay_add, replay_init
+from robustdrl.risk import DEFAULT_RISK, check_risk_param
 
 FAST_ALGOS = ("qrdqn", "tqc", "sac", "ppo")
 # Where ``--backend auto`` and sweeps take the fast path. TQC, SAC and PPO run on it through
@@ -291,7 +292,8 @@ def _policy(algo: str, env: NativeEnv, config: Any) -> Callable[[Any, jax.Array]
     """(agent state, one observation) -> the evaluation policy's env action, per algorithm."""
     if algo == "qrdqn":
         net = qrdqn.make_network(config, env.n_actions)
-        return lambda state, obs: qrdqn.greedy_action(net.apply(state.params, obs[None]), state.risk.alpha_test)[0]
+        return lambda state, obs: qrdqn.greedy_action(
+            net.apply(state.params, obs[None]), state.risk.alpha_test, config.risk)[0]
     if algo in ("tqc", "sac"):
         low, high = _box(env)
 
@@ -327,11 +329,14 @@ def _make_run(algo: str, env: NativeEnv, config: Any, total_timesteps: int):
 # ----------------------------------------------------------------------------------------------
 
 
-def agent_grid(seeds: Sequence[int], alphas: Sequence[float], penalize: str | Sequence[str]) -> list[dict[str, Any]]:
+def agent_grid(seeds: Sequence[int], alphas: Sequence[float], penalize: str | Sequence[str],
+               risk: str = DEFAULT_RISK) -> list[dict[str, Any]]:
+    """Agents penalize-major, then α (the parameter of measure ``risk``), then seed."""
     modes = [penalize] if isinstance(penalize, str) else list(penalize)
     if not seeds or not alphas or not modes:
         raise InvalidInputError("seeds, alphas and penalize modes must be non-empty")
-    return [{"seed": int(s), "alpha": check_alpha(a), "penalize": check_penalize(m)}
+    check = check_alpha if risk == DEFAULT_RISK else (lambda a: check_risk_param(risk, a))
+    return [{"seed": int(s), "alpha": check(a), "penalize": check_penalize(m)}
             for m, a, s in itertools.product(modes, alphas, seeds)]
 
 
@@ -346,6 +351,7 @@ def train_many(
     env_params: dict[str, Any] | None = None,
     agents: list[dict[str, Any]] | None = None,
     group_size: int | None = None,
+    risk: str | None = None,
     **overrides: Any,
 ) -> SweepResult:
     """Train every (seed, α, penalize) combination in one jitted, vmapped program.
@@ -358,6 +364,8 @@ def train_many(
       seeds, alphas, penalize: the grid; agents are ordered penalize-major, then α, then seed. SAC
         and PPO have no return distribution: α must be 0 (penalize is recorded, not used).
       agents: an explicit list of {"seed", "alpha", "penalize"} instead of the grid.
+      risk: the risk measure of QR-DQN and TQC (the config's ``risk`` field; ``mean_std`` by
+        default), shared by all agents of the call; ``alphas`` are then its parameters (β, η).
       total_timesteps: env steps per agent.
       env_params: training physics (nominal by default).
       group_size: how many agents run side by side in the vmapped program; groups of that size
@@ -385,8 +393,13 @@ def train_many(
                                 "(use qrdqn)")
     cls = agent_class(algo)
     config_name, base = resolve_named_config(config, cls.named_configs, cls.config_class, cls.default_config_name(env_id))
+    if risk is not None and getattr(cls, "uses_risk", True):
+        overrides = {**overrides, "risk": risk}
+    elif risk not in (None, DEFAULT_RISK):
+        raise InvalidInputError(f"{algo} has no return distribution: risk measures need qrdqn or tqc, got {risk!r}")
     config = replace_config(base, overrides) if overrides else base
-    agents = agents if agents is not None else agent_grid(seeds, alphas, penalize)
+    risk = getattr(config, "risk", DEFAULT_RISK)
+    agents = agents if agents is not None else agent_grid(seeds, alphas, penalize, risk)
     if group_size is not None and (not isinstance(group_size, int) or isinstance(group_size, bool) or group_size < 1):
         raise InvalidInputError(f"group_size must be an integer >= 1 or None, got {group_size!r}")
     if not getattr(cls, "uses_risk", True):
@@ -396,9 +409,9 @@ def train_many(
     physics = env.physics(**(env_params or {}))
     init, run, steps = _make_run(algo, env, config, total_timesteps)
     keys = jnp.stack([jax.random.PRNGKey(a["seed"]) for a in agents])
-    risk = [qrdqn.risk_params(a["alpha"], a["penalize"]) for a in agents]
-    alpha_train = jnp.stack([r.alpha_train for r in risk])
-    alpha_test = jnp.stack([r.alpha_test for r in risk])
+    params = [qrdqn.risk_params(a["alpha"], a["penalize"], risk) for a in agents]
+    alpha_train = jnp.stack([r.alpha_train for r in params])
+    alpha_test = jnp.stack([r.alpha_test for r in params])
 
     def group(keys, alpha_train, alpha_test, physics):
         # Initial states one agent at a time: XLA:CPU (jaxlib 0.10) can deadlock when two batched
@@ -458,6 +471,7 @@ def evaluate_many(result: SweepResult, param: str | None = None, values: Sequenc
     per_key = jax.vmap(one_episode, in_axes=(None, None, 0))
     per_value = jax.vmap(per_key, in_axes=(None, 0, None))
     per_agent = jax.jit(jax.vmap(per_value, in_axes=(0, None, None)))
+    risk = getattr(result.config, "risk", DEFAULT_RISK)
     returns, lengths = per_agent(result.states, physics, reset_keys)
     returns, lengths = np.asarray(returns), np.asarray(lengths)  # (agents, values, episodes)
     rows = []
@@ -465,7 +479,8 @@ def evaluate_many(result: SweepResult, param: str | None = None, values: Sequenc
         for v, value in enumerate(values):
             for e in range(episodes):
                 rows.append({
-                    "env": result.env_id, "algo": result.algo, "alpha": spec["alpha"], "penalize": spec["penalize"],
+                    "env": result.env_id, "algo": result.algo, "alpha": spec["alpha"], "risk": risk,
+                    "penalize": spec["penalize"],
                     "seed": spec["seed"], "param": param if param is not None else "nominal",
                     "value": float(value) if value is not None else float("nan"),
                     "episode": e, "return": float(returns[a, v, e]), "length": int(lengths[a, v, e]),

@@ -18,7 +18,8 @@ import numpy as np
 import pandas as pd
 
 from robustdrl.errors import InvalidInputError
-from robustdrl.evaluation import summarize
+from robustdrl.evaluation import summarize, with_risk_column
+from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, risk_label
 
 REQUIRED_COLUMNS = ["env", "algo", "alpha", "penalize", "param", "value", "return"]
 FIGURE_FORMATS = {".png": "png", ".pdf": "pdf"}
@@ -68,15 +69,17 @@ def read_results(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> pd.D
                 raise InvalidInputError(f"results file {path}: column {column} holds a non-number {table[column].iloc[row]!r} (row {row + 2})")
             table[column] = numbers.astype(np.float64)
         table["source"] = str(path)
-        tables.append(table)
+        tables.append(with_risk_column(table))
     return pd.concat(tables, ignore_index=True)
 
 
-def _curve_label(algo: object, alpha: float, penalize: object) -> str:
+def _curve_label(algo: object, alpha: float, penalize: object, risk: object = DEFAULT_RISK) -> str:
+    """``qrdqn α=1`` for mean − α·std (``(penalize train)`` where not both), ``qrdqn cvar β=0.25`` else."""
     label = str(algo)
     if isinstance(alpha, float) and not math.isnan(alpha):
-        label += f" α={alpha:g}"
-        if isinstance(penalize, str) and penalize not in ("both", "") and alpha > 0:
+        measure = risk if isinstance(risk, str) and risk in RISK_MEASURES else DEFAULT_RISK
+        label += f" {risk_label(measure, alpha)}"
+        if isinstance(penalize, str) and penalize not in ("both", "") and (alpha > 0 or measure != DEFAULT_RISK):
             label += f" (penalize {penalize})"
     return label
 
@@ -134,7 +137,8 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
         panel = summary[(summary["env"] == env) & (summary["param"] == param)]
         star_x = nominal if nominal is not None else nominal_value(str(env), str(param))
         starred = False
-        for (algo, alpha, penalize), curve in panel.groupby(["algo", "alpha", "penalize"], dropna=False, sort=True):
+        for (algo, alpha, risk, penalize), curve in panel.groupby(["algo", "alpha", "risk", "penalize"], dropna=False,
+                                                                   sort=True):
             curve = curve.sort_values("value")
             x = curve["value"].to_numpy(np.float64)
             y, low, high = (curve[c].to_numpy(np.float64) for c in ("mean", "ci_low", "ci_high"))
@@ -142,7 +146,7 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
                 scale = np.abs(y).max()
                 scale = scale if scale > 0 else np.nan
                 y, low, high = y / scale, low / scale, high / scale
-            (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, label=_curve_label(algo, alpha, penalize))
+            (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, label=_curve_label(algo, alpha, penalize, risk))
             ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
             if star_x is not None and x.min() <= star_x <= x.max():
                 ax.plot([star_x], [np.interp(star_x, x, y)], marker="*", markersize=14, color="black",

@@ -162,7 +162,9 @@ def robustness_table(name: str):
     rows = table[table["model"] == key.split("/", 1)[1]].drop(columns=["model"])
     if rows.empty:
         raise RunFolderError(f"{PREFIX}{key}: no robustness rows in {path}")
-    return rows.reset_index(drop=True)
+    from robustdrl.evaluation import with_risk_column
+
+    return with_risk_column(rows.reset_index(drop=True))
 
 
 __all__ = ["PREFIX", "export_policy", "list_pretrained", "load_pretrained", "pretrained_info", "robustness_table"]

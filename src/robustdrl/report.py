@@ -34,10 +34,11 @@ import numpy as np
 import pandas as pd
 
 from robustdrl.errors import InvalidInputError
+from robustdrl.risk import DEFAULT_RISK, risk_label, risk_measure
 
 REPORT_COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "return"]
 METRICS_COLUMNS = ["step", "episode_return"]
-CURVE_KEYS = ["env", "algo", "alpha", "penalize", "param"]
+CURVE_KEYS = ["env", "algo", "alpha", "risk", "penalize", "param"]
 STAT_NAMES = ("nominal", "worst", "grid_mean")
 CONFIDENCE = 0.95
 N_RESAMPLES = 2000
@@ -151,6 +152,7 @@ def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
     table["seed"] = seeds.astype(np.int64)
     table["alpha"] = table["alpha"].fillna(0.0)
     table["penalize"] = table["penalize"].fillna("none").astype(str)
+    table["risk"] = table["risk"].fillna(DEFAULT_RISK).astype(str)
     table["algo"] = table["algo"].astype(str)
     return table.drop(columns=["source"])
 
@@ -161,7 +163,7 @@ def _cell_keys(table: pd.DataFrame, cells_dir: Path) -> dict[str, dict[str, Any]
     if "cell_id" in table.columns:
         for cell_id, group in table.groupby("cell_id", sort=True):
             first = group.iloc[0]
-            keys[str(cell_id)] = {k: first[k] for k in ("env", "algo", "alpha", "penalize", "seed")}
+            keys[str(cell_id)] = {k: first[k] for k in ("env", "algo", "alpha", "risk", "penalize", "seed")}
     if cells_dir.is_dir():
         for folder in sorted(cells_dir.iterdir()):
             if folder.name in keys or folder.name.startswith(".") or not (folder / "config.json").is_file():
@@ -169,6 +171,7 @@ def _cell_keys(table: pd.DataFrame, cells_dir: Path) -> dict[str, dict[str, Any]
             try:
                 info = json.loads((folder / "config.json").read_text())
                 keys[folder.name] = {"env": info["env_id"], "algo": info["algo"], "alpha": float(info.get("alpha", 0.0)),
+                                     "risk": str((info.get("config") or {}).get("risk", DEFAULT_RISK)),
                                      "penalize": str(info.get("penalize", "both")), "seed": int(info.get("seed", 0))}
             except (OSError, ValueError, KeyError, TypeError):
                 continue
@@ -234,15 +237,22 @@ def _robustness_figures(table: pd.DataFrame, stem: Path, normalize: bool) -> lis
     return [plot_robustness(table, stem.with_suffix(ext), normalize=normalize) for ext in (".png", ".pdf")]
 
 
-def _label(algo: str, alpha: float, penalize: str) -> str:
-    label = f"{algo} α={alpha:g}"
-    return label + (f" ({penalize})" if penalize not in ("both", "none") and alpha > 0 else "")
+def _label(algo: str, alpha: float, penalize: str, risk: str = DEFAULT_RISK) -> str:
+    label = f"{algo} {risk_label(risk, alpha)}"
+    penalised = alpha > 0 or risk != DEFAULT_RISK
+    return label + (f" ({penalize})" if penalize not in ("both", "none") and penalised else "")
+
+
+def _mean_std(frame: pd.DataFrame) -> pd.DataFrame:
+    """The rows of mean − α·std runs (and of the α-free baselines): the ones with an α axis."""
+    return frame[frame["risk"] == DEFAULT_RISK]
 
 
 def _mean_performance_figure(seeds: pd.DataFrame, baselines: set[str], stem: Path) -> list[Path]:
     """Grid-mean return against α per algo (mean ± std over seeds); α-free baselines as bands."""
     panels = sorted(seeds.groupby(["env", "param"]).groups)
     fig, axes = _new_figure(len(panels))
+    seeds = _mean_std(seeds)
     for ax, (env, param) in zip(axes, panels, strict=False):
         panel = seeds[(seeds["env"] == env) & (seeds["param"] == param)]
         main = panel[~panel["penalize"].isin(["train", "test"]) | (panel["alpha"] == 0)]
@@ -269,7 +279,7 @@ def _mean_performance_figure(seeds: pd.DataFrame, baselines: set[str], stem: Pat
 
 def _ablation_rows(table: pd.DataFrame) -> tuple[pd.DataFrame, float] | None:
     """QR-DQN rows at the α > 0 that has the most penalize modes (at least 2), plus its α = 0 rows."""
-    qr = table[table["algo"] == "qrdqn"]
+    qr = _mean_std(table[table["algo"] == "qrdqn"])
     modes = qr[(qr["alpha"] > 0) & qr["penalize"].isin(ABLATION_MODES)].groupby("alpha")["penalize"].nunique()
     modes = modes[modes >= 2]
     if modes.empty:
@@ -287,7 +297,7 @@ def _training_figure(curves: pd.DataFrame, baselines: set[str], stem: Path, poin
     fig, axes = _new_figure(len(envs), width=6.0)
     for ax, env in zip(axes, envs, strict=False):
         panel = curves[curves["env"] == env]
-        for (algo, alpha, penalize), group in panel.groupby(["algo", "alpha", "penalize"], sort=True):
+        for (algo, alpha, risk, penalize), group in panel.groupby(["algo", "alpha", "risk", "penalize"], sort=True):
             seeds = [g.sort_values("step") for _, g in group.groupby("cell_id")]
             end = min(float(g["step"].max()) for g in seeds)
             start = max(float(g["step"].min()) for g in seeds)
@@ -299,7 +309,7 @@ def _training_figure(curves: pd.DataFrame, baselines: set[str], stem: Path, poin
                           g["episode_return"].rolling(window, min_periods=1).mean().to_numpy(np.float64))
                 for g in seeds])
             mean, std = smoothed.mean(axis=0), smoothed.std(axis=0)
-            name = str(algo) if algo in baselines else _label(algo, alpha, penalize)
+            name = str(algo) if algo in baselines else _label(algo, alpha, penalize, risk)
             (line,) = ax.plot(steps, mean, linewidth=1.5, label=f"{name}, n={len(seeds)}")
             ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.15, linewidth=0)
         ax.set_title(f"{env}: training")
@@ -345,19 +355,23 @@ def _comparison(best: pd.Series, other: pd.Series, other_name: str) -> str:
 
 
 def verdicts(summary: pd.DataFrame, baselines: set[str]) -> list[str]:
-    """Per (env, param) and penalised algo: the best α (by worst-case IQM) against α = 0 and baselines."""
+    """Per (env, param), penalised algo and risk measure: the best parameter (by worst-case IQM)
+    against mean − 0·std (α = 0, the risk-neutral agent) and the baselines."""
     lines = []
     for (env, param), panel in summary.groupby(["env", "param"], sort=True):
         base_rows = panel[panel["algo"].isin(baselines)]
-        for algo, rows in panel[~panel["algo"].isin(baselines)].groupby("algo", sort=True):
-            penalised = rows[(rows["alpha"] > 0) & (rows["penalize"] == "both")]
+        for (algo, risk), rows in panel[~panel["algo"].isin(baselines)].groupby(["algo", "risk"], sort=True):
+            neutral = rows["alpha"] == 0 if risk == DEFAULT_RISK else pd.Series(False, index=rows.index)
+            penalised = rows[~neutral & (rows["penalize"] == "both")]
             if penalised.empty:
-                penalised = rows[rows["alpha"] > 0]
-            zero = rows[rows["alpha"] == 0]
+                penalised = rows[~neutral]
+            neutral_rows = panel[(panel["algo"] == algo) & (panel["risk"] == DEFAULT_RISK)]
+            zero = neutral_rows[neutral_rows["alpha"] == 0]
             if penalised.empty:
                 continue
             best = penalised.loc[penalised["worst_iqm"].idxmax()]
-            head = (f"- **{env}, {param}, {algo}**: best α = {best['alpha']:g} ({best['penalize']}), "
+            what = "α" if risk == DEFAULT_RISK else f"{risk} {risk_measure(risk).symbol}"
+            head = (f"- **{env}, {param}, {algo}**: best {what} = {best['alpha']:g} ({best['penalize']}), "
                     f"worst-case IQM {fmt_ci(best, 'worst')}")
             parts = []
             if not zero.empty:
@@ -370,7 +384,7 @@ def verdicts(summary: pd.DataFrame, baselines: set[str]) -> list[str]:
 
 def _ablation_lines(summary: pd.DataFrame, alpha: float) -> list[str]:
     lines = []
-    for (env, param), panel in summary[summary["algo"] == "qrdqn"].groupby(["env", "param"], sort=True):
+    for (env, param), panel in _mean_std(summary[summary["algo"] == "qrdqn"]).groupby(["env", "param"], sort=True):
         modes = panel[(panel["alpha"] == alpha) & panel["penalize"].isin(ABLATION_MODES)].set_index("penalize")
         zero = panel[panel["alpha"] == 0]
         parts = [f"{mode} {fmt_ci(modes.loc[mode], 'worst')}" for mode in ABLATION_MODES if mode in modes.index]
@@ -385,7 +399,8 @@ def _markdown_table(summary: pd.DataFrame) -> list[str]:
     lines = ["| env | param | algo | α | penalize | seeds | nominal return (at) | worst case over the grid | mean over the grid |",
              "| --- | --- | --- | ---: | --- | ---: | --- | --- | --- |"]
     for _, row in summary.iterrows():
-        lines.append(f"| {row['env']} | {row['param']} | {row['algo']} | {row['alpha']:g} | {row['penalize']} | "
+        param = f"{row['alpha']:g}" if row["risk"] == DEFAULT_RISK else risk_label(row["risk"], row["alpha"])
+        lines.append(f"| {row['env']} | {row['param']} | {row['algo']} | {param} | {row['penalize']} | "
                      f"{row['seeds']} | {fmt_ci(row, 'nominal')} ({row['nominal_value']:g}) | {fmt_ci(row, 'worst')} | "
                      f"{fmt_ci(row, 'grid_mean')} |")
     return lines
@@ -463,12 +478,13 @@ def make_report(results_dir: str | os.PathLike, out_dir: str | os.PathLike | Non
     summary = summary_table(seeds)
     curves, skipped = read_training_curves(table, results_dir)
     # Algorithms never run with α > 0 are the α-free baselines (PPO, SAC: α = 0, penalize none).
-    baselines = {str(a) for a, g in table.groupby("algo") if not (g["alpha"] > 0).any()}
+    baselines = {str(a) for a, g in table.groupby("algo")
+                 if not ((g["alpha"] > 0) | (g["risk"] != DEFAULT_RISK)).any()}
 
     out.mkdir(parents=True, exist_ok=True)
     figures: dict[str, str] = {}
     # The main figures show the paper's algorithm; the train/test-only variants go to the ablation.
-    main = table[~table["penalize"].isin(["train", "test"]) | (table["alpha"] == 0)]
+    main = table[~table["penalize"].isin(["train", "test"]) | ((table["alpha"] == 0) & (table["risk"] == DEFAULT_RISK))]
     main = (main if not main.empty else table).copy()
     main.loc[main["algo"].isin(baselines), "alpha"] = np.nan  # α means nothing to PPO/SAC: no "α=0" label
     _robustness_figures(main, out / "robustness", normalize=False)

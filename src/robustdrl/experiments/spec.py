@@ -23,6 +23,9 @@ Format (see ``experiments/cartpole.yaml`` for a full example)::
         config: cartpole               # default: the algo's config named after the env
         alpha: [0, 1, 3, 5, 7]         # default [0]
         penalize: [both]               # default [both]
+      - algo: qrdqn
+        risk: cvar                     # a measure of robustdrl.risk (default mean_std: mean - alpha*std);
+        alpha: [0.1, 0.25]             #   alpha then lists its parameters (required): here CVaR's beta
       - algo: ppo                      # no distributional critic: runs once per seed,
         config: ppo-cartpole           #   with alpha 0 and penalize none (no alpha/penalize keys)
         steps: 100000                  # per-entry steps / seeds override the top level
@@ -59,9 +62,10 @@ from pathlib import Path
 from typing import Any
 
 from robustdrl.errors import InvalidInputError
+from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, check_risk_param
 
 TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers")
-ALGO_KEYS = ("algo", "config", "label", "alpha", "penalize", "steps", "seeds", "overrides")
+ALGO_KEYS = ("algo", "config", "label", "risk", "alpha", "penalize", "steps", "seeds", "overrides")
 EVALUATION_KEYS = ("param", "values", "episodes", "seed")
 QUICK_KEYS = ("seeds", "steps", "alpha", "penalize", "values", "episodes")
 # A tier may also swap configs (``configs: {tqc: tqc-default}``) and say how it departs from the
@@ -94,6 +98,7 @@ class AlgoSpec:
     seeds: tuple[int, ...]
     overrides: dict[str, Any] = field(default_factory=dict)
     uses_risk: bool = True
+    risk: str = DEFAULT_RISK  # the risk measure; ``alphas`` are its parameters
 
 
 @dataclass(frozen=True)
@@ -110,15 +115,19 @@ class Cell:
     steps: int
     overrides: dict[str, Any]
     evaluation: EvaluationSpec
+    risk: str = DEFAULT_RISK  # the risk measure; ``alpha`` is its parameter
 
     @property
     def cell_id(self) -> str:
-        """E.g. ``CartPole-v1__qrdqn__cartpole__a1__both__s0``: readable and safe as a folder name."""
-        parts = [self.env, self.algo, self.label, f"a{self.alpha:g}", self.penalize, f"s{self.seed}"]
+        """E.g. ``CartPole-v1__qrdqn__cartpole__a1__both__s0``: readable and safe as a folder name.
+
+        Another measure than mean − α·std replaces ``a1`` by its name and parameter (``cvar0.25``)."""
+        measure = f"a{self.alpha:g}" if self.risk == DEFAULT_RISK else f"{self.risk}{self.alpha:g}"
+        parts = [self.env, self.algo, self.label, measure, self.penalize, f"s{self.seed}"]
         return "__".join(_ID_UNSAFE.sub("-", p) for p in parts)
 
     def to_json(self) -> dict[str, Any]:
-        data = dataclasses.asdict(self)
+        data = _without_default_risk(dataclasses.asdict(self))
         data["evaluation"]["values"] = list(self.evaluation.values)
         data["cell_id"] = self.cell_id
         return data
@@ -157,12 +166,17 @@ class Experiment:
             "quick": self.quick,
             "envs": list(self.envs),
             "evaluation": {**dataclasses.asdict(self.evaluation), "values": list(self.evaluation.values)},
-            "algos": [{**dataclasses.asdict(a), "alphas": list(a.alphas), "penalize": list(a.penalize),
-                       "seeds": list(a.seeds)} for a in self.algos],
+            "algos": [{**_without_default_risk(dataclasses.asdict(a)), "alphas": list(a.alphas),
+                       "penalize": list(a.penalize), "seeds": list(a.seeds)} for a in self.algos],
             "cells": [c.cell_id for c in self.cells()],
             # Only named tiers add the key, so the normal form of full and quick studies is unchanged.
             **({"tier": self.tier} if self.tier not in (None, "quick") else {}),
         }
+
+
+def _without_default_risk(data: dict[str, Any]) -> dict[str, Any]:
+    """The normal form of mean − α·std entries and cells has no ``risk`` key (as before measures)."""
+    return {k: v for k, v in data.items() if not (k == "risk" and v == DEFAULT_RISK)}
 
 
 def _entry_cells(env: str, spec: AlgoSpec, evaluation: EvaluationSpec) -> list[Cell]:
@@ -170,7 +184,7 @@ def _entry_cells(env: str, spec: AlgoSpec, evaluation: EvaluationSpec) -> list[C
 
     config = spec.config or agent_class(spec.algo).default_config_name(env)
     return [Cell(env, spec.algo, config, spec.label or config, alpha, penalize, seed, spec.steps,
-                 dict(spec.overrides), evaluation)
+                 dict(spec.overrides), evaluation, spec.risk)
             for penalize in spec.penalize for alpha in spec.alphas for seed in spec.seeds]
 
 
@@ -456,6 +470,7 @@ def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], s
         if _ID_UNSAFE.search(label) or "__" in label:
             check.fail(f"{key}.label", f"may hold only letters, digits, '.', '_' (not '__') and '-'; got {label!r}")
     uses_risk = bool(getattr(cls, "uses_risk", True))
+    risk = _read_risk(check, entry, key, uses_risk)
     if not uses_risk:
         for name in ("alpha", "penalize"):
             if name in entry:
@@ -463,7 +478,7 @@ def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], s
                            "seed with alpha 0 and penalize none; remove the key")
         alphas, penalize = (0.0,), ("none",)
     else:
-        alphas = check.alphas(entry["alpha"], f"{key}.alpha") if "alpha" in entry else (0.0,)
+        alphas = _read_params(check, entry, key, risk)
         penalize = check.penalize(entry["penalize"], f"{key}.penalize") if "penalize" in entry else ("both",)
     if "steps" in entry:
         entry_steps = check.integer(entry["steps"], f"{key}.steps", 1)
@@ -485,7 +500,37 @@ def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], s
         json.dumps(overrides, allow_nan=False)
     except (TypeError, ValueError):
         check.fail(f"{key}.overrides", "values must be plain numbers, strings, booleans, lists or null")
-    return AlgoSpec(algo, config, label, alphas, penalize, entry_steps, entry_seeds, dict(overrides), uses_risk)
+    if "risk" in overrides:
+        check.fail(f"{key}.overrides.risk", "name the measure with the entry's risk: key (its cell ids say it)")
+    return AlgoSpec(algo, config, label, alphas, penalize, entry_steps, entry_seeds, dict(overrides), uses_risk, risk)
+
+
+def _read_risk(check: _Checker, entry: dict[str, Any], key: str, uses_risk: bool) -> str:
+    """The entry's ``risk:`` (default mean − α·std), a name in :data:`robustdrl.risk.RISK_MEASURES`."""
+    if "risk" not in entry:
+        return DEFAULT_RISK
+    if not uses_risk:
+        check.fail(f"{key}.risk", f"{entry['algo']} has no distributional critic and no risk measure; remove the key")
+    risk = check.string(entry["risk"], f"{key}.risk")
+    if risk not in RISK_MEASURES:
+        check.fail(f"{key}.risk", f"unknown risk measure {risk!r}; allowed: {', '.join(sorted(RISK_MEASURES))}")
+    return risk
+
+
+def _read_params(check: _Checker, entry: dict[str, Any], key: str, risk: str) -> tuple[float, ...]:
+    """``alpha:``: α ≥ 0 for mean − α·std (default [0]); required and checked by the measure otherwise."""
+    if risk == DEFAULT_RISK:
+        return check.alphas(entry["alpha"], f"{key}.alpha") if "alpha" in entry else (0.0,)
+    if "alpha" not in entry:
+        check.fail(f"{key}.alpha", f"is required with risk {risk}: the list of its parameters")
+    params = []
+    for i, value in enumerate(check.items(entry["alpha"], f"{key}.alpha", f"{risk} parameters")):
+        try:
+            params.append(check_risk_param(risk, value))
+        except InvalidInputError as exc:
+            check.fail(f"{key}.alpha[{i}]", str(exc))
+    check.unique(params, f"{key}.alpha")
+    return tuple(params)
 
 
 def _check_agent(check: _Checker, spec: AlgoSpec, key: str, env_id: str, env: Any) -> None:
@@ -507,7 +552,8 @@ def _check_agent(check: _Checker, spec: AlgoSpec, key: str, env_id: str, env: An
         check.fail(f"{key}.overrides", f"{exc}")
     for penalize in spec.penalize:
         try:
-            cls(env_id, alpha=max(spec.alphas), penalize=penalize, seed=spec.seeds[0], config=config, **spec.overrides)
+            cls(env_id, alpha=max(spec.alphas), penalize=penalize, seed=spec.seeds[0], config=config,
+                risk=spec.risk, **spec.overrides)
         except (InvalidInputError, TypeError, ValueError) as exc:
             check.fail(key, f"{spec.algo} on {env_id} with penalize={penalize}: {exc}")
 

@@ -85,7 +85,7 @@ def build_units(cells: list[Cell]) -> list[dict[str, Any]]:
     for cell in cells:
         if uses_fast_path(cell):
             key = (cell.env, cell.algo, cell.config, cell.label, cell.steps,
-                   json.dumps(cell.overrides, sort_keys=True), cell.alpha, cell.penalize)
+                   json.dumps(cell.overrides, sort_keys=True), cell.risk, cell.alpha, cell.penalize)
             if key not in groups:
                 groups[key] = {"kind": "fast", "cells": []}
                 units.append(groups[key])
@@ -224,13 +224,13 @@ def rebuild_results(experiment: Experiment, out: Path) -> int:
     import pandas as pd
 
     from robustdrl import runs
-    from robustdrl.evaluation import RESULT_COLUMNS
+    from robustdrl.evaluation import RESULT_COLUMNS, with_risk_column
 
     frames = []
     for cell in experiment.cells():
         folder = out / "cells" / cell.cell_id
         if is_complete(folder):
-            table = read_cell_rows(folder)
+            table = with_risk_column(read_cell_rows(folder))
             table["cell_id"] = cell.cell_id
             frames.append(table[[*RESULT_COLUMNS, "cell_id"]])
     if frames:

@@ -102,7 +102,7 @@ def _host_cell(cell: dict[str, Any]):
 
     cls = agent_class(cell["algo"])
     agent = cls(cell["env"], alpha=cell["alpha"], penalize=cell["penalize"], seed=cell["seed"],
-                config=cell["config"], **cell["overrides"])
+                config=cell["config"], risk=cell.get("risk"), **cell["overrides"])
     agent.learn(cell["steps"])
     ev = cell["evaluation"]
     table = evaluate_robustness(agent, cell["env"], ev["param"], list(ev["values"]), episodes=ev["episodes"], seed=ev["seed"])
@@ -128,7 +128,7 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
             first = cells[0]
             result = train_many(first["algo"], first["env"], first["config"],
                                 agents=[{"seed": c["seed"], "alpha": c["alpha"], "penalize": c["penalize"]} for c in cells],
-                                total_timesteps=first["steps"], **first["overrides"])
+                                total_timesteps=first["steps"], risk=first.get("risk"), **first["overrides"])
             ev = first["evaluation"]
             table = evaluate_many(result, ev["param"], list(ev["values"]), episodes=ev["episodes"], seed=ev["seed"])
             seconds = (time.perf_counter() - started) / len(cells)

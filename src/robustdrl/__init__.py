@@ -1,20 +1,28 @@
 """robustdrl: robust reinforcement learning through a distributional risk-averse objective.
 
 Act on mean − α·std of a learned return distribution instead of its mean, and measure how well the
-policy keeps its return when the physics change.
+policy keeps its return when the physics change. CVaR, Wang, power and CPW distortions are the
+alternatives (``risk="cvar", risk_param=0.25``; :mod:`robustdrl.risk`).
 """
 
 from robustdrl.agents import ALGOS, QRDQN, SAC, TQC, QRDQNConfig, SACConfig, TQCConfig
 from robustdrl.envs import make_env
 from robustdrl.errors import InvalidInputError, RunFolderError
-from robustdrl.risk import quantile_fractions, risk_adjusted_value
+from robustdrl.risk import (
+    RISK_MEASURES,
+    RiskMeasure,
+    quantile_fractions,
+    register_risk_measure,
+    risk_adjusted_value,
+    risk_value,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "ALGOS", "QRDQN", "SAC", "TQC", "InvalidInputError", "QRDQNConfig", "RunFolderError", "SACConfig", "TQCConfig",
-    "load", "make_env",
-    "quantile_fractions", "risk_adjusted_value",
+    "ALGOS", "QRDQN", "RISK_MEASURES", "SAC", "TQC", "InvalidInputError", "QRDQNConfig", "RiskMeasure", "RunFolderError",
+    "SACConfig", "TQCConfig", "load", "make_env",
+    "quantile_fractions", "register_risk_measure", "risk_adjusted_value", "risk_value",
 ]
 
 

@@ -63,7 +63,7 @@ def load_policy(run: str):
 def train(
     algo: Annotated[str, typer.Option(help="Algorithm: qrdqn (and the others registered in robustdrl.ALGOS).")] = "qrdqn",
     env: Annotated[str, typer.Option(help="Gymnasium env id, e.g. CartPole-v1.")] = "CartPole-v1",
-    alpha: Annotated[float, typer.Option(help="Penalty alpha >= 0 of mean - alpha*std.")] = 0.0,
+    alpha: Annotated[float, typer.Option(help="Penalty alpha >= 0 of mean - alpha*std (--risk mean_std).")] = 0.0,
     penalize: Annotated[str, typer.Option(help="Where the penalty applies: none, train, test, both.")] = "both",
     risk: Annotated[str, typer.Option(
         help="Risk measure of qrdqn/tqc: mean_std (mean - alpha*std), cvar, wang, power, cpw.")] = "mean_std",
@@ -277,7 +277,8 @@ def pretrained(
         run, nominal = entry["run"], entry["nominal"]
         if json_:
             typer.echo(json.dumps({"name": f"pretrained:{name}", "algo": run["algo"], "env": run["env_id"],
-                                   "alpha": run["alpha"], "penalize": run["penalize"], "seed": run["seed"],
+                                   "alpha": run["alpha"], "risk": (run.get("config") or {}).get("risk", "mean_std"),
+                                   "penalize": run["penalize"], "seed": run["seed"],
                                    "steps": run["num_timesteps"], "nominal": nominal}))
         else:
             low, high = nominal["ci95"]

@@ -293,3 +293,37 @@ def test_cli_refuses_bad_measures(tmp_path, capsys, args, needle):
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "\n" not in err and needle in err, err
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_cli_trains_with_a_measure(tmp_path):
+    from robustdrl.cli import run
+
+    out = tmp_path / "run"
+    tiny = ["--set", "hidden=[8]", "--set", "learning_starts=50", "--set", "train_freq=50", "--set", "gradient_steps=2"]
+    assert run(["train", "--env", "CartPole-v1", "--steps", "100", "--out", str(out), "--no-progress",
+                "--backend", "gymnasium", "--risk", "cvar", "--risk-param", "0.25", *tiny]) == 0
+    info = json.loads((out / "config.json").read_text())
+    assert info["config"]["risk"] == "cvar" and info["alpha"] == 0.25
+    assert Agent.load(out).risk == "cvar"
+
+
+def test_report_names_each_measure(tmp_path):
+    import pandas as pd
+
+    from robustdrl.report import make_report
+
+    rows = []
+    for risk, alpha, slope in (("mean_std", 0.0, 300.0), ("mean_std", 1.0, 200.0), ("cvar", 0.25, 100.0)):
+        for seed in (0, 1, 2):
+            for value in (0.5, 1.0, 2.0):
+                rows.append({"env": "CartPole-v1", "algo": "qrdqn", "alpha": alpha, "risk": risk, "penalize": "both",
+                             "seed": seed, "param": "pole_length", "value": value, "episode": 0,
+                             "return": 480.0 - slope * abs(value - 1.0) + seed, "length": 500})
+    folder = tmp_path / "sweep"
+    folder.mkdir()
+    pd.DataFrame(rows).to_csv(folder / "results.csv", index=False)
+    text = (make_report(folder) / "report.md").read_text()
+    assert "best cvar β = 0.25" in text and "best α = 1" in text
+    assert "| cvar β=0.25 |" in text and "| 1 |" in text
+    summary = pd.read_csv(folder / "report" / "summary.csv")
+    assert sorted(summary["risk"].unique()) == ["cvar", "mean_std"] and len(summary) == 3

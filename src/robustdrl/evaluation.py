@@ -31,7 +31,9 @@ from robustdrl.risk import DEFAULT_RISK
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
 
-RESULT_COLUMNS = ["env", "algo", "alpha", "risk", "penalize", "seed", "param", "value", "episode", "return", "length"]
+# ``risk`` (the measure whose parameter ``alpha`` is) comes last: tables written before it existed
+# keep their column positions, and read as mean − α·std.
+RESULT_COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "episode", "return", "length", "risk"]
 CURVE_KEYS = ["env", "algo", "alpha", "risk", "penalize", "param"]
 POINT_KEYS = [*CURVE_KEYS, "value"]
 
@@ -204,8 +206,8 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str, values: Seq
       env_params: the other parameters, held fixed over the grid; by default the agent's training
         params (nominal physics for other policies).
 
-    Returns one row per episode: ``env, algo, alpha, risk, penalize, seed, param, value, episode,
-    return, length``. ``algo, alpha, risk, penalize, seed`` describe the run (``seed`` is its training
+    Returns one row per episode: ``env, algo, alpha, penalize, seed, param, value, episode, return,
+    length, risk``. ``algo, alpha, risk, penalize, seed`` describe the run (``seed`` is its training
     seed; ``alpha`` the parameter of the measure ``risk``) and are missing (NaN) for policies that are
     not ours. Every input is checked before any episode runs.
     """

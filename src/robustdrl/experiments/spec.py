@@ -580,7 +580,9 @@ def _read_tiers(check: _Checker, top: dict[str, Any]) -> dict[str, dict[str, Any
         if "steps" in section:
             tier["steps"] = check.integer(section["steps"], f"{key}.steps", 1)
         if "alpha" in section:
-            tier["alpha"] = check.alphas(section["alpha"], f"{key}.alpha")
+            # A filter over every entry's parameters: finite numbers (Wang's and power's η may be < 0).
+            items = check.items(section["alpha"], f"{key}.alpha", "finite numbers")
+            tier["alpha"] = tuple(check.number(a, f"{key}.alpha[{i}]") for i, a in enumerate(items))
         if "penalize" in section:
             tier["penalize"] = check.penalize(section["penalize"], f"{key}.penalize")
         if "values" in section:

@@ -194,7 +194,8 @@ def test_invalid_yaml_missing_quick_and_unknown_file(tmp_path, capsys, tiny_file
 def test_sweep_writes_cells_table_and_spec(reference):
     table = read_table(reference)
     assert list(table.columns) == ["env", "algo", "alpha", "penalize", "seed", "param", "value", "episode",
-                                   "return", "length", "cell_id"]
+                                   "return", "length", "risk", "cell_id"]
+    assert (table["risk"] == "mean_std").all()
     assert len(table) == TINY_CELLS * 2 * 2 and table["cell_id"].nunique() == TINY_CELLS
     assert not table.duplicated(["cell_id", "value", "episode"]).any()
     assert set(table[table.algo == "ppo"]["penalize"]) == {"none"} and set(table[table.algo == "ppo"]["alpha"]) == {0.0}

@@ -1,12 +1,15 @@
 """``robustdrl report RESULTS_DIR``: a sweep's figures and tables, with statistics across seeds.
 
 A sweep folder holds ``results.csv`` (tidy evaluation rows: env, algo, alpha, penalize, seed, param,
-value, episode, return, length, cell_id), ``experiment.json`` and one run folder per cell under
-``cells/<cell_id>/`` (``config.json``, ``metrics.csv``). The report goes to ``RESULTS_DIR/report/``:
+value, episode, return, length, risk, cell_id; a table without ``risk`` is all mean − α·std, and
+``alpha`` is the parameter of the row's measure), ``experiment.json`` and one run folder per cell
+under ``cells/<cell_id>/`` (``config.json``, ``metrics.csv``). Rows of another measure than
+mean − α·std are curves and table rows of their own (``cvar β=0.25``), judged against α = 0. The
+report goes to ``RESULTS_DIR/report/``:
 
     robustness.{png,pdf}             return against the perturbed parameter (the paper's figure)
     robustness_normalized.{png,pdf}  the same, each curve divided by its best mean
-    mean_performance.{png,pdf}       mean return over the grid against α, mean ± std over seeds
+    mean_performance.{png,pdf}       mean return over the grid against α (mean − α·std rows), ± std over seeds
     ablation.{png,pdf}               QR-DQN penalize train / test / both at one α (if the sweep has it)
     training_curves.{png,pdf}        episode return against env step, mean over seeds ± std
     summary.csv                      the numbers of the tables below

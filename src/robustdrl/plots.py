@@ -19,7 +19,8 @@ import numpy as np
 import pandas as pd
 
 from robustdrl.errors import InvalidInputError
-from robustdrl.evaluation import coordinate_columns, summarize
+from robustdrl.evaluation import coordinate_columns, summarize, with_risk_column
+from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, risk_label
 
 REQUIRED_COLUMNS = ["env", "algo", "alpha", "penalize", "param", "value", "return"]
 FIGURE_FORMATS = {".png": "png", ".pdf": "pdf"}
@@ -76,15 +77,17 @@ def read_results(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> pd.D
                 raise InvalidInputError(f"results file {path}: column {column} holds a non-number {table[column].iloc[row]!r} (row {row + 2})")
             table[column] = numbers.astype(np.float64)
         table["source"] = str(path)
-        tables.append(table)
+        tables.append(with_risk_column(table))
     return pd.concat(tables, ignore_index=True)
 
 
-def _curve_label(algo: object, alpha: float, penalize: object) -> str:
+def _curve_label(algo: object, alpha: float, penalize: object, risk: object = DEFAULT_RISK) -> str:
+    """``qrdqn α=1`` for mean − α·std (``(penalize train)`` where not both), ``qrdqn cvar β=0.25`` else."""
     label = str(algo)
     if isinstance(alpha, float) and not math.isnan(alpha):
-        label += f" α={alpha:g}"
-        if isinstance(penalize, str) and penalize not in ("both", "") and alpha > 0:
+        measure = risk if isinstance(risk, str) and risk in RISK_MEASURES else DEFAULT_RISK
+        label += f" {risk_label(measure, alpha)}"
+        if isinstance(penalize, str) and penalize not in ("both", "") and (alpha > 0 or measure != DEFAULT_RISK):
             label += f" (penalize {penalize})"
     return label
 
@@ -104,7 +107,7 @@ def _with_curve_names(table: pd.DataFrame) -> pd.DataFrame:
 
 def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool = False,
                     nominal: float | None = None) -> Path:
-    """Mean return against the parameter value, one line per (algo, α, penalize), shaded 95 % CI.
+    """Mean return against the parameter value, one line per (algo, α, risk, penalize), shaded 95 % CI.
 
     One panel per (env, param). The training value (``nominal``, by default the parameter's nominal
     value from :mod:`robustdrl.envs.params`) is marked with a black star on each curve, as in the
@@ -142,7 +145,8 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
         panel = summary[(summary["env"] == env) & (summary["param"] == param)]
         star_x = nominal if nominal is not None else nominal_value(str(env), str(param))
         starred = False
-        for (algo, alpha, penalize), curve in panel.groupby(["algo", "alpha", "penalize"], dropna=False, sort=True):
+        for (algo, alpha, risk, penalize), curve in panel.groupby(["algo", "alpha", "risk", "penalize"], dropna=False,
+                                                                   sort=True):
             curve = curve.sort_values("value")
             x = curve["value"].to_numpy(np.float64)
             y, low, high = (curve[c].to_numpy(np.float64) for c in ("mean", "ci_low", "ci_high"))
@@ -150,7 +154,7 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
                 scale = np.abs(y).max()
                 scale = scale if scale > 0 else np.nan
                 y, low, high = y / scale, low / scale, high / scale
-            (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, label=_curve_label(algo, alpha, penalize))
+            (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, label=_curve_label(algo, alpha, penalize, risk))
             ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
             if star_x is not None and x.min() <= star_x <= x.max():
                 ax.plot([star_x], [np.interp(star_x, x, y)], marker="*", markersize=14, color="black",
@@ -198,8 +202,8 @@ def heatmap_figure(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] 
 
     if table.empty:
         raise InvalidInputError("results have no rows")
-    rows = _with_curve_names(_heatmap_slice(table, x, y, fixed))
-    keys = ["env", "algo", "alpha", "penalize"]
+    rows = with_risk_column(_with_curve_names(_heatmap_slice(table, x, y, fixed)))
+    keys = ["env", "algo", "alpha", "risk", "penalize"]
     means = rows.groupby([*keys, y, x], dropna=False, sort=True)["return"].mean().reset_index(name="mean")
     panels = list(means.groupby(keys, dropna=False, sort=True))
     vmin, vmax = float(means["mean"].min()), float(means["mean"].max())
@@ -219,7 +223,7 @@ def heatmap_figure(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] 
         if None not in star:
             ax.plot([star[0]], [star[1]], marker="*", markersize=16, color="white", markeredgecolor="black",
                     linestyle="none", label="training point")
-        ax.set_title(f"{key[0]}: {_curve_label(key[1], key[2], key[3])}", fontsize="medium")
+        ax.set_title(f"{key[0]}: {_curve_label(key[1], key[2], key[4], key[3])}", fontsize="medium")
         ax.set_xlabel(x)
         ax.set_ylabel(y)
     fig.colorbar(mesh, ax=axes[:len(panels)].tolist(), label="mean return")
@@ -228,7 +232,7 @@ def heatmap_figure(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] 
 
 def plot_heatmap(table: pd.DataFrame, out: str | os.PathLike, x: str, y: str,
                  fixed: dict[str, float] | None = None) -> Path:
-    """Mean return over parameters ``x`` and ``y``, one panel per agent (env, algo, α, penalize; seeds
+    """Mean return over parameters ``x`` and ``y``, one panel per agent (env, algo, α, risk, penalize; seeds
     pooled), one colour scale for all panels, the training (nominal) point marked with a star.
 
     Parameters other than ``x`` and ``y`` are held at ``fixed`` values, else at the grid value nearest

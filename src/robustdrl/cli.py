@@ -51,6 +51,11 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return overrides
 
 
+def risk_text(agent: Any) -> str:
+    """``alpha=1`` for mean - alpha*std (as before), ``risk=cvar param=0.25`` for another measure."""
+    return f"alpha={agent.alpha:g}" if agent.risk == "mean_std" else f"risk={agent.risk} param={agent.alpha:g}"
+
+
 def load_policy(run: str):
     """A run folder (or a ``pretrained:`` name) as an agent."""
     from robustdrl.agents.base import Agent
@@ -62,8 +67,13 @@ def load_policy(run: str):
 def train(
     algo: Annotated[str, typer.Option(help="Algorithm: qrdqn (and the others registered in robustdrl.ALGOS).")] = "qrdqn",
     env: Annotated[str, typer.Option(help="Gymnasium env id, e.g. CartPole-v1.")] = "CartPole-v1",
-    alpha: Annotated[float, typer.Option(help="Penalty alpha >= 0 of mean - alpha*std.")] = 0.0,
+    alpha: Annotated[float, typer.Option(help="Penalty alpha >= 0 of mean - alpha*std (--risk mean_std).")] = 0.0,
     penalize: Annotated[str, typer.Option(help="Where the penalty applies: none, train, test, both.")] = "both",
+    risk: Annotated[str, typer.Option(
+        help="Risk measure of qrdqn/tqc: mean_std (mean - alpha*std), cvar, wang, power, cpw.")] = "mean_std",
+    risk_param: Annotated[float | None, typer.Option(
+        help="Its parameter: cvar beta in (0, 1]; wang/power eta (< 0 averse); cpw eta >= 0.28 (1: the mean). "
+             "For mean_std, another name for --alpha.")] = None,
     config: Annotated[str | None, typer.Option(help="Named config (default: the one named after the env).")] = None,
     steps: Annotated[int, typer.Option(help="Env steps to train for (> 0).")] = 50_000,
     seed: Annotated[int, typer.Option(help="Random seed (>= 0).")] = 0,
@@ -90,7 +100,7 @@ def train(
     """
     _check_train_args(steps, seed, checkpoint_every, out, overwrite)
     _pin_cores(cores)
-    agent = _build_agent(algo, env, alpha, penalize, seed, config, set_ or [])
+    agent = _build_agent(algo, env, alpha, penalize, seed, config, set_ or [], risk, risk_param)
     use_jax = _use_fast_path(backend, algo, env)
     partial = out.parent / f".{out.name}.partial"
     agent = _resume_or_start(agent, partial, steps, resume, use_jax)
@@ -148,13 +158,14 @@ def _pin_cores(cores: int | None) -> None:
 
 
 def _build_agent(algo: str, env: str, alpha: float, penalize: str, seed: int, config: str | None,
-                 settings: list[str]) -> Any:
-    """The agent to train; building it validates env id, action space, config name, overrides, α
-    and penalize before anything is written."""
+                 settings: list[str], risk: str | None = None, risk_param: float | None = None) -> Any:
+    """The agent to train; building it validates env id, action space, config name, overrides, the
+    risk measure, its parameter (α or ``risk_param``) and penalize before anything is written."""
     from robustdrl.agents.base import agent_class
 
     agent_cls = agent_class(algo)
-    return agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **parse_overrides(settings))
+    return agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, risk=risk,
+                     risk_param=risk_param, **parse_overrides(settings))
 
 
 def _use_fast_path(backend: str, algo: str, env: str) -> bool:
@@ -201,6 +212,9 @@ def _resume_or_start(agent: Any, partial: Path, steps: int, resume: bool, use_ja
 
 def _checkpoint_mismatch(wanted: dict[str, Any], meta: dict[str, Any], steps: int) -> str:
     run = meta.get("run", {})
+    risks = [d["config"].get("risk", "mean_std") if isinstance(d.get("config"), dict) else None for d in (run, wanted)]
+    if risks[0] != risks[1]:
+        return f"--risk {risks[0]} there, {risks[1]} asked"
     for key in ("algo", "env_id", "env_params", "alpha", "penalize", "seed", "config"):
         if run.get(key) != wanted.get(key):
             return f"{key} {run.get(key)!r} there, {wanted.get(key)!r} asked"
@@ -299,7 +313,7 @@ def _print_grid_summary(agent: Any, table: Any, axes: dict[str, list[float]], ta
         return
     coords = coordinate_columns(table)
     columns = [*coords, "episodes", "mean", "std", "ci_low", "ci_high", "iqm", "normalized_mean"]
-    typer.echo(f"{agent.env_id} {agent.algo} alpha={agent.alpha:g} penalize={agent.penalize}: "
+    typer.echo(f"{agent.env_id} {agent.algo} {risk_text(agent)} penalize={agent.penalize}: "
                f"return against {' x '.join(axes)}")
     typer.echo(summary[columns].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     curve = curves.iloc[0]
@@ -343,7 +357,7 @@ def evaluate(
         if json_:
             typer.echo(json.dumps(result))
         else:
-            typer.echo(f"{result['env']} {result.get('algo', '')} alpha={result.get('alpha')}: "
+            typer.echo(f"{result['env']} {result.get('algo', '')} {risk_text(agent)}: "
                        f"mean return {result['mean']:.2f} +- {result['std']:.2f} over {episodes} episodes")
         return
     if out is not None and out.is_dir():
@@ -389,14 +403,15 @@ def search(
     result = worst_case_search(agent, chosen, budget=budget, episodes_per_candidate=episodes_per_candidate,
                                seed=seed, fresh_episodes=fresh_episodes, backend=backend)
     target = out if out is not None else _default_target(run, f"search-{result.set_name}").with_suffix(".json")
-    data = {"run": run, "algo": agent.algo, "alpha": agent.alpha, "penalize": agent.penalize, **result.to_dict()}
+    data = {"run": run, "algo": agent.algo, "alpha": agent.alpha, "risk": agent.risk, "penalize": agent.penalize,
+            **result.to_dict()}
     atomic_write_json(target, data)
     if json_:
         typer.echo(json.dumps({k: v for k, v in data.items() if k != "history"}))
         return
     where = ", ".join(f"{k}={v:.4g}" for k, v in result.params.items())
     grid_where = ", ".join(f"{k}={v:.4g}" for k, v in result.grid_params.items())
-    typer.echo(f"{agent.env_id} {agent.algo} alpha={agent.alpha:g} on {result.set_name}:")
+    typer.echo(f"{agent.env_id} {agent.algo} {risk_text(agent)} on {result.set_name}:")
     typer.echo(f"worst case found by search: {where}: mean return {result.fresh_mean:.2f} "
                f"[{result.fresh_ci[0]:.2f}, {result.fresh_ci[1]:.2f}] over {result.fresh_episodes} fresh episodes "
                f"({result.search_mean:.2f} on the search's seeds; {result.episodes} episodes, {result.candidates} candidates)")
@@ -483,7 +498,8 @@ def pretrained(
         run, nominal = entry["run"], entry["nominal"]
         if json_:
             typer.echo(json.dumps({"name": f"pretrained:{name}", "algo": run["algo"], "env": run["env_id"],
-                                   "alpha": run["alpha"], "penalize": run["penalize"], "seed": run["seed"],
+                                   "alpha": run["alpha"], "risk": (run.get("config") or {}).get("risk", "mean_std"),
+                                   "penalize": run["penalize"], "seed": run["seed"],
                                    "steps": run["num_timesteps"], "nominal": nominal}))
         else:
             low, high = nominal["ci95"]

@@ -33,11 +33,14 @@ import pandas as pd
 
 from robustdrl.configs import check_seed, finite_float, show
 from robustdrl.errors import InvalidInputError
+from robustdrl.risk import DEFAULT_RISK
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
 
-RESULT_COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "episode", "return", "length"]
-CURVE_KEYS = ["env", "algo", "alpha", "penalize", "param"]
+# ``risk`` (the measure whose parameter ``alpha`` is) comes last: tables written before it existed
+# keep their column positions, and read as mean − α·std.
+RESULT_COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "episode", "return", "length", "risk"]
+CURVE_KEYS = ["env", "algo", "alpha", "risk", "penalize", "param"]
 POINT_KEYS = [*CURVE_KEYS, "value"]
 
 
@@ -48,7 +51,8 @@ def as_batch_policy(policy: Any) -> tuple[BatchPolicy, dict[str, Any]]:
     if isinstance(policy, str | Path):
         policy = Agent.load(policy)
     if isinstance(policy, Agent):
-        meta = {"algo": policy.algo, "alpha": policy.alpha, "penalize": policy.penalize, "seed": policy.seed}
+        meta = {"algo": policy.algo, "alpha": policy.alpha, "risk": policy.risk, "penalize": policy.penalize,
+                "seed": policy.seed}
         return policy._policy_action, meta
     if hasattr(policy, "predict"):
         def predict_batch(obs: np.ndarray) -> np.ndarray:
@@ -361,6 +365,7 @@ def _result_table(env_id: str, meta: dict[str, Any], axes: Mapping[str, Sequence
     columns["episode"] = np.tile(np.arange(episodes, dtype=np.int64), points)
     columns["return"] = returns.reshape(-1)
     columns["length"] = lengths.reshape(-1)
+    columns["risk"] = [meta.get("risk")] * n  # last, as in RESULT_COLUMNS
     return pd.DataFrame(columns)
 
 
@@ -383,10 +388,10 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str | Mapping[st
       backend: ``gymnasium`` (the reference), ``jax`` (JAX-native envs, our agents) or ``auto``.
 
     Returns one row per episode: ``env, algo, alpha, penalize, seed, param, value, episode, return,
-    length`` for one parameter; for several, ``param`` holds their names joined by commas and
-    ``value`` gives way to one column per parameter. ``algo, alpha, penalize, seed`` describe the
-    run (``seed`` is its training seed) and are missing (NaN) for policies that are not ours. Every
-    input is checked before any episode runs.
+    length, risk`` for one parameter; for several, ``param`` holds their names joined by commas and
+    ``value`` gives way to one column per parameter. ``algo, alpha, risk, penalize, seed`` describe
+    the run (``seed`` is its training seed; ``alpha`` the parameter of the measure ``risk``) and are
+    missing (NaN) for policies that are not ours. Every input is checked before any episode runs.
     """
     _check_episodes_and_seed(episodes, seed)
     axes = _check_axes(param, values)
@@ -402,6 +407,14 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str | Mapping[st
 # ----------------------------------------------------------------------------------------------
 # Summaries
 # ----------------------------------------------------------------------------------------------
+
+
+def with_risk_column(table: pd.DataFrame) -> pd.DataFrame:
+    """``table`` with a ``risk`` column: tables written before measures other than mean − α·std
+    existed have none, and their runs are all mean − α·std."""
+    if "risk" in table.columns:
+        return table
+    return table.assign(risk=DEFAULT_RISK)
 
 
 def _require_columns(table: pd.DataFrame, columns: Sequence[str], what: str = "the table") -> None:
@@ -449,6 +462,7 @@ def summarize(table: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 
     """
     from scipy import stats
 
+    table = with_risk_column(table)
     point_keys = [*CURVE_KEYS, *coordinate_columns(table)]
     _require_columns(table, point_keys + ["return"])
     rng = np.random.default_rng(seed)
@@ -478,6 +492,7 @@ def summarize_curves(table: pd.DataFrame) -> pd.DataFrame:
     Where is ``worst_value``/``best_value`` for one parameter, ``worst_NAME``/``best_NAME`` per
     parameter for several.
     """
+    table = with_risk_column(table)
     coords = coordinate_columns(table)
     _require_columns(table, [*CURVE_KEYS, *coords, "return"])
     means = table.groupby([*CURVE_KEYS, *coords], dropna=False, sort=True)["return"].mean().reset_index(name="mean")
@@ -500,5 +515,5 @@ def summarize_curves(table: pd.DataFrame) -> pd.DataFrame:
 __all__ = [
     "RESULT_COLUMNS", "as_batch_policy", "coordinate_columns", "episode_returns", "evaluate_policy",
     "evaluate_robustness", "grid_points", "parse_param_specs", "parse_values", "run_episodes", "summarize",
-    "summarize_curves",
+    "summarize_curves", "with_risk_column",
 ]

@@ -88,6 +88,7 @@ def _check_entry(key: str, entry: Any) -> dict[str, Any]:
     from robustdrl.agents.base import check_description
     from robustdrl.configs import check_alpha, check_penalize, check_value
     from robustdrl.errors import InvalidInputError
+    from robustdrl.risk import DEFAULT_RISK, check_risk_param
 
     try:
         if not isinstance(entry, dict):
@@ -100,7 +101,11 @@ def _check_entry(key: str, entry: Any) -> dict[str, Any]:
         for name in ("env_id", "alpha", "penalize", "seed", "num_timesteps"):
             if name not in run or run[name] is None:
                 raise InvalidInputError(f"run lacks {name!r}")
-        check_alpha(run["alpha"])
+        risk = run["config"].get("risk", DEFAULT_RISK) if isinstance(run["config"], dict) else DEFAULT_RISK
+        if risk == DEFAULT_RISK:
+            check_alpha(run["alpha"])
+        else:  # the parameter of the run's measure (β, η) sits in alpha
+            check_risk_param(risk, run["alpha"])
         check_penalize(run["penalize"])
         _check_nominal(entry.get("nominal"))
     except InvalidInputError as exc:
@@ -201,7 +206,9 @@ def robustness_table(name: str):
     rows = table[table["model"] == key.split("/", 1)[1]].drop(columns=["model"])
     if rows.empty:
         raise RunFolderError(f"{PREFIX}{key}: no robustness rows in {path}")
-    return rows.reset_index(drop=True)
+    from robustdrl.evaluation import with_risk_column
+
+    return with_risk_column(rows.reset_index(drop=True))
 
 
 __all__ = ["PREFIX", "export_policy", "list_pretrained", "load_pretrained", "pretrained_info", "robustness_table"]

@@ -84,7 +84,7 @@ def uses_fast_path(cell: Cell) -> bool:
 
 def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[dict[str, Any]]:
     """Deterministic work units, in the cells' order: fast-path cells grouped over seeds by
-    (env, algo, config, label, steps, overrides, α, penalize); every other cell alone.
+    (env, algo, config, label, steps, overrides, risk, α, penalize); every other cell alone.
 
     The grouping depends only on the experiment, never on the backend or on which cells are already
     finished, so a cell is always trained in the same vmapped batch and gives the same numbers.
@@ -94,7 +94,7 @@ def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[
     for cell in cells:
         if uses_fast_path(cell):
             key = (cell.env, cell.algo, cell.config, cell.label, cell.steps,
-                   json.dumps(cell.overrides, sort_keys=True), cell.alpha, cell.penalize)
+                   json.dumps(cell.overrides, sort_keys=True), cell.risk, cell.alpha, cell.penalize)
             if key not in groups:
                 groups[key] = {"kind": "fast", "cells": [], "checkpoint_every": checkpoint_every}
                 units.append(groups[key])
@@ -233,13 +233,13 @@ def rebuild_results(experiment: Experiment, out: Path) -> int:
     import pandas as pd
 
     from robustdrl import runs
-    from robustdrl.evaluation import RESULT_COLUMNS
+    from robustdrl.evaluation import RESULT_COLUMNS, with_risk_column
 
     frames = []
     for cell in experiment.cells():
         folder = out / "cells" / cell.cell_id
         if is_complete(folder):
-            table = read_cell_rows(folder)
+            table = with_risk_column(read_cell_rows(folder))
             table["cell_id"] = cell.cell_id
             frames.append(table[[*RESULT_COLUMNS, "cell_id"]])
     if frames:
@@ -263,6 +263,7 @@ def _search_row(cell: Cell, data: dict[str, Any]) -> dict[str, Any]:
     row["fresh_ci_low"], row["fresh_ci_high"] = data["fresh_ci"]
     row.update({f"grid_{k}": v for k, v in data["grid_params"].items()})
     row["grid_fresh_ci_low"], row["grid_fresh_ci_high"] = data["grid_fresh_ci"]
+    row["risk"] = cell.risk  # last, as in the results tables
     return row
 
 

@@ -78,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
             description = agent.describe()
             # A provisional nominal entry so that the index is loadable; measured from the file below.
             index["models"][f"{experiment}/{name}"] = {"file": f"{experiment}/{name}.safetensors", "sha256": sha,
-                                                        "run": description, "nominal": {"mean": 0.0, "episodes": 0}}
+                                                        "run": description,
+                                                        "nominal": {"mean": 0.0, "episodes": 0, "ci95": [0.0, 0.0]}}
             runs.atomic_write_json(index_path, index)  # load_pretrained reads the index being built
             shipped = load_pretrained(f"{experiment}/{name}")
             result = evaluate_policy(shipped, agent.env_id, episodes=args.episodes, seed=0)

@@ -56,6 +56,7 @@ nav:
       - Acrobot: results/acrobot.md
       - Hopper: results/hopper.md
       - Uncertainty sets: results/uncertainty_sets.md
+      - "Uncertainty sets: worst cases": results/uncertainty_sets/worst_cases.md
       - CartPole report: results/cartpole_report.md
       - Acrobot report: results/acrobot_report.md
       - Hopper report: results/hopper_report.md

@@ -337,10 +337,10 @@ class QRDQN(OffPolicyAgent):
 
     Args:
       env: a Gymnasium env id or an env instance with a ``Discrete`` action space.
-      alpha: the penalty α ≥ 0 of ξ_α = mean − α·std.
+      alpha: the penalty α ≥ 0 of ξ_α = mean − α·std; with ``risk=NAME`` (the config field of that
+        name), another measure of :mod:`robustdrl.risk` replaces ξ_α and ``alpha`` (or its other
+        name ``risk_param``) is that measure's parameter (β, η).
       penalize: where ξ_α replaces the mean: ``none``, ``train``, ``test`` or ``both`` (the paper's).
-      risk, risk_param: another measure of :mod:`robustdrl.risk` and its parameter (β, η) in place
-        of ξ_α (``risk`` is the config field of that name).
       seed: seeds the network initialisation, exploration, replay sampling and env resets.
       config: a name in :data:`CONFIGS`, a :class:`QRDQNConfig`, or None for the config named after
         the env family (``acrobot`` for Acrobot, otherwise ``cartpole``).

@@ -576,9 +576,10 @@ class TQC(SoftActorCriticAgent):
 
     Args:
       env: a Gymnasium env id or an env instance with a bounded 1-D ``Box`` action space.
-      alpha: the penalty α ≥ 0 of ξ_α = mean − α·std in the actor's objective (0: plain TQC).
-      risk, risk_param: another measure of :mod:`robustdrl.risk` and its parameter in place of ξ_α,
-        e.g. ``risk="cvar", risk_param=0.25`` (``risk`` is the config field of that name).
+      alpha: the penalty α ≥ 0 of ξ_α = mean − α·std in the actor's objective (0: plain TQC); with
+        ``risk=NAME`` (the config field of that name) another measure of :mod:`robustdrl.risk`
+        replaces ξ_α and ``alpha`` (or ``risk_param``) is its parameter, e.g.
+        ``risk="cvar", risk_param=0.25``.
       penalize: ``both`` (default) or ``train`` — the penalty acts only through the actor's training
         loss, the evaluation policy being the actor's mean action; ``none`` trains plain TQC
         whatever α; ``test`` alone has no meaning for TQC and is refused.

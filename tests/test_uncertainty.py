@@ -39,7 +39,7 @@ def test_product_grid_rows_and_columns():
     axes = {"pole_length": [0.5, 1.0, 2.0], "pole_mass": [0.1, 0.3]}
     table = evaluate_robustness(scripted, "CartPole-v1", axes, episodes=2, seed=5)
     assert list(table.columns) == ["env", "algo", "alpha", "penalize", "seed", "param", "pole_length", "pole_mass",
-                                   "episode", "return", "length"]
+                                   "episode", "return", "length", "risk"]
     assert len(table) == 3 * 2 * 2 and set(table["param"]) == {"pole_length,pole_mass"}
     points = table[["pole_length", "pole_mass"]].drop_duplicates().to_numpy().tolist()
     assert points == [[0.5, 0.1], [0.5, 0.3], [1.0, 0.1], [1.0, 0.3], [2.0, 0.1], [2.0, 0.3]]  # first varies slowest
@@ -50,19 +50,29 @@ def test_product_grid_rows_and_columns():
     np.testing.assert_array_equal(table.loc[table["pole_mass"] == 0.3, "return"], one["return"])
 
 
+def without_risk_column(text: str, expected: str) -> str:
+    """The table's text without its last column, the risk measure (appended to every table since
+    risk measures are a parameter), after checking that column holds ``expected`` on every row."""
+    lines = text.splitlines(keepends=True)
+    assert lines[0].rstrip("\n").endswith(",risk")
+    assert all(line.rstrip("\n").rsplit(",", 1)[1] == expected for line in lines[1:])
+    return "".join(line.rstrip("\n").rsplit(",", 1)[0] + "\n" for line in lines)
+
+
 def test_one_parameter_output_is_byte_identical_to_the_reference():
     golden = (DATA / "robustness_scripted_golden.csv").read_text()
     table = evaluate_robustness(scripted, "CartPole-v1", "pole_length", "0.5:2.0:3", episodes=2, seed=3)
-    assert table.to_csv(index=False) == golden
+    assert without_risk_column(table.to_csv(index=False), "") == golden  # a callable has no measure
     as_mapping = evaluate_robustness(scripted, "CartPole-v1", {"pole_length": "0.5:2.0:3"}, episodes=2, seed=3)
-    assert as_mapping.to_csv(index=False) == golden
+    assert as_mapping.to_csv(index=False) == table.to_csv(index=False)
 
 
 def test_cli_one_parameter_file_is_byte_identical(tmp_path, capsys):
     out = tmp_path / "one.csv"
     assert run(["evaluate", "pretrained:cartpole/qrdqn-a0-s0", "--param", "pole_length", "--values", "0.5,1.0,2.0",
                 "--episodes", "2", "--out", str(out)]) == 0
-    assert out.read_bytes() == (DATA / "evaluate_pole_length_golden.csv").read_bytes()
+    golden = (DATA / "evaluate_pole_length_golden.csv").read_text()
+    assert without_risk_column(out.read_text(), "mean_std") == golden
 
 
 def test_summaries_on_three_parameters():

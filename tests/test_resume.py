@@ -138,6 +138,19 @@ TRAIN = ["train", "--algo", "sac", "--env", "Pendulum-v1", "--config", "sac-defa
          "--set", "batch_size=32", "--set", "actor_hidden=[32,32]", "--set", "critic_hidden=[32,32]"]
 
 
+def kill_once(command: list[str], ready, settle: float = 0.0) -> None:
+    """Start ``command`` and SIGKILL it as soon as ``ready()`` holds (or it ends by itself)."""
+    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while not ready() and child.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(settle)
+        os.kill(child.pid, signal.SIGKILL)
+    finally:
+        child.wait()
+
+
 def metrics_rows(folder: Path) -> list[dict[str, str]]:
     with open(folder / "metrics.csv") as handle:
         return [{k: v for k, v in row.items() if k != "time"} for row in csv.DictReader(handle)]
@@ -149,14 +162,7 @@ def test_cli_run_killed_by_sigkill_resumes_exactly(tmp_path):
     partial = tmp_path / ".run.partial"
     command = [sys.executable, "-c", "from robustdrl.cli import main; main()", *TRAIN, "--out", str(out),
                "--checkpoint-every", "100"]
-    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 300
-        while not (partial / CHECKPOINT_FILE).exists() and child.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        os.kill(child.pid, signal.SIGKILL)
-    finally:
-        child.wait()
+    kill_once(command, lambda: (partial / CHECKPOINT_FILE).exists())
     assert (partial / CHECKPOINT_FILE).exists() and not out.exists()
     _, meta = read_checkpoint(partial / CHECKPOINT_FILE)
     assert 0 < meta["run"]["num_timesteps"] < 600
@@ -193,14 +199,7 @@ def test_cli_fast_path_killed_by_sigkill_resumes_exactly(tmp_path):
     out, partial = tmp_path / "run", tmp_path / ".run.partial"
     command = [sys.executable, "-c", "from robustdrl.cli import main; main()", *fast, "--out", str(out),
                "--checkpoint-every", "1000"]
-    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 300
-        while not (partial / CHECKPOINT_FILE).exists() and child.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-        os.kill(child.pid, signal.SIGKILL)
-    finally:
-        child.wait()
+    kill_once(command, lambda: (partial / CHECKPOINT_FILE).exists())
     assert (partial / CHECKPOINT_FILE).exists() and not out.exists()
     assert read_checkpoint(partial / CHECKPOINT_FILE)[1]["next_phase"] < 6000
     assert run([*fast, "--out", str(out), "--backend", "gymnasium", "--resume"]) == 2  # the other loop's checkpoint
@@ -281,16 +280,8 @@ def test_sweep_cell_killed_mid_run_resumes_from_its_checkpoint(tmp_path):
 
     out = tmp_path / "sweep"
     code = f"from robustdrl.experiments import run_sweep; run_sweep({str(spec)!r}, {str(out)!r}, workers=1, progress=False)"
-    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 300
-        while not list(out.glob(f"cells/.partial-*/{CHECKPOINT_FILE}")) and child.poll() is None \
-                and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.2)  # maybe a later checkpoint: any is fine
-        os.kill(child.pid, signal.SIGKILL)  # the worker dies with its driver (PR_SET_PDEATHSIG)
-    finally:
-        child.wait()
+    # The worker dies with its driver (PR_SET_PDEATHSIG); a later checkpoint than the first is fine.
+    kill_once([sys.executable, "-c", code], lambda: bool(list(out.glob(f"cells/.partial-*/{CHECKPOINT_FILE}"))), 0.2)
     (checkpoint,) = out.glob(f"cells/.partial-*/{CHECKPOINT_FILE}")
     saved_at = read_checkpoint(checkpoint)[1]["run"]["num_timesteps"]
     assert 0 < saved_at < 900

@@ -98,8 +98,8 @@ def test_projection_schedules_cells_on_workers(tmp_path):
     cells = pending_cells(experiment, tmp_path / "none")
     assert [c.seed for c in cells] == sorted(c.seed for c in cells)  # seed-major, as the sweep runs them
     one, two = project(cells, 1, costs), project(cells, 2, costs)
-    assert one.seconds == pytest.approx(9 * 50.0)  # 9 QR-DQN cells of 50 s; PPO unmeasured
-    assert two.seconds == pytest.approx(5 * 50.0)  # 9 cells on 2 workers: the busier runs 5
+    assert one.duration_s == pytest.approx(9 * 50.0)  # 9 QR-DQN cells of 50 s; PPO unmeasured
+    assert two.duration_s == pytest.approx(5 * 50.0)  # 9 cells on 2 workers: the busier runs 5
     assert len(one.unknown) == 3 and "3 cells with no measured cost" in one.describe()
     assert format_duration(30) == "30 s" and format_duration(3000) == "50 min" and format_duration(36000) == "10.0 h"
 
@@ -107,5 +107,5 @@ def test_projection_schedules_cells_on_workers(tmp_path):
 def test_shipped_costs_cover_the_hopper_tier():
     experiment = load_experiment("hopper", tier="cpu")
     projection = project([c for c in experiment.cells() if c.algo == "tqc"], 2)
-    assert not projection.unknown and projection.seconds > 0
+    assert not projection.unknown and projection.duration_s > 0
     assert json.loads(json.dumps(projection.describe()))  # a plain sentence

@@ -24,7 +24,7 @@ COSTS_FILE = "step_costs.json"
 class Projection:
     """Projected wall time of the cells to run, on ``workers`` workers."""
 
-    seconds: float
+    duration_s: float  # projected wall time
     cells: int
     workers: int
     unknown: tuple[str, ...]  # cell ids with no measured cost (left out of ``seconds``)
@@ -33,7 +33,7 @@ class Projection:
     def describe(self) -> str:
         if not self.cells:
             return "nothing to run: every cell is finished"
-        text = f"projected wall time {format_duration(self.seconds)} for {self.cells} cells on {self.workers} workers"
+        text = f"projected wall time {format_duration(self.duration_s)} for {self.cells} cells on {self.workers} workers"
         if self.unknown:
             text += f" (plus {len(self.unknown)} cells with no measured cost)"
         return text + f"; per-step costs measured on {self.machine}, other CPUs differ"

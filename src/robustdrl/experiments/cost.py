@@ -33,6 +33,9 @@ class Projection:
     def describe(self) -> str:
         if not self.cells:
             return "nothing to run: every cell is finished"
+        if len(self.unknown) == self.cells:
+            return (f"{self.cells} cells to run; no projected wall time: their per-step costs have not been "
+                    f"measured (bench them, or add finished cells' costs to {COSTS_FILE})")
         text = f"projected wall time {format_duration(self.duration_s)} for {self.cells} cells on {self.workers} workers"
         if self.unknown:
             text += f" (plus {len(self.unknown)} cells with no measured cost)"

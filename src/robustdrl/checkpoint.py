@@ -122,12 +122,6 @@ def prefixed(arrays: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndar
     return {f"{prefix}/{name}": value for name, value in arrays.items()}
 
 
-def pytree_arrays(tree: Any) -> dict[str, np.ndarray]:
-    from robustdrl.runs import flatten_pytree
-
-    return flatten_pytree(tree)
-
-
 def restore_pytree(arrays: Mapping[str, np.ndarray], template: Any, what: str) -> Any:
     """``template`` with its leaves taken from ``arrays`` (names, shapes and dtypes checked)."""
     import jax

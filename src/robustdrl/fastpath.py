@@ -530,12 +530,13 @@ def _joined(curves: list[Any]) -> Any:
 
 
 def _write_fast_checkpoint(path: Path, identity: dict[str, Any], finished: list[Any], position: tuple) -> None:
-    from robustdrl.checkpoint import prefixed, pytree_arrays, write_checkpoint
+    from robustdrl.checkpoint import prefixed, write_checkpoint
+    from robustdrl.runs import flatten_pytree
 
     carry, curves, next_phase = position
-    arrays = {**prefixed(pytree_arrays(carry), "carry"), **prefixed(pytree_arrays(_joined(curves)), "curve")}
+    arrays = {**prefixed(flatten_pytree(carry), "carry"), **prefixed(flatten_pytree(_joined(curves)), "curve")}
     for i, output in enumerate(finished):
-        arrays.update(prefixed(pytree_arrays(output), f"finished/{i}"))
+        arrays.update(prefixed(flatten_pytree(output), f"finished/{i}"))
     write_checkpoint(path, arrays, {"fast": identity, "finished_groups": len(finished), "next_phase": next_phase})
 
 

@@ -26,6 +26,16 @@ REQUIRED_COLUMNS = ["env", "algo", "alpha", "penalize", "param", "value", "retur
 FIGURE_FORMATS = {".png": "png", ".pdf": "pdf"}
 
 
+
+def figure_format(out: Path) -> str:
+    """The matplotlib format of a figure file (from its extension), or a one-line error."""
+    fmt = FIGURE_FORMATS.get(out.suffix.lower())
+    if fmt is None:
+        raise InvalidInputError(f"figure file {out} must end in .png or .pdf, got {out.suffix or 'no extension'!r}")
+    if out.is_dir():
+        raise InvalidInputError(f"figure file {out} is a folder")
+    return fmt
+
 def _required_columns(table: pd.DataFrame) -> list[str]:
     """The paper's columns; a multi-parameter table has one column per parameter instead of ``value``."""
     coords = coordinate_columns(table)
@@ -121,11 +131,7 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
     from robustdrl.runs import atomic_write_bytes
 
     out = Path(out)
-    fmt = FIGURE_FORMATS.get(out.suffix.lower())
-    if fmt is None:
-        raise InvalidInputError(f"figure file {out} must end in .png or .pdf, got {out.suffix or 'no extension'!r}")
-    if out.is_dir():
-        raise InvalidInputError(f"figure file {out} is a folder")
+    fmt = figure_format(out)
     missing = [c for c in REQUIRED_COLUMNS if c not in table.columns]
     if missing:
         raise InvalidInputError(f"results lack column(s) {', '.join(missing)}; needs {', '.join(REQUIRED_COLUMNS)}")
@@ -241,11 +247,7 @@ def plot_heatmap(table: pd.DataFrame, out: str | os.PathLike, x: str, y: str,
     from robustdrl.runs import atomic_write_bytes
 
     out = Path(out)
-    fmt = FIGURE_FORMATS.get(out.suffix.lower())
-    if fmt is None:
-        raise InvalidInputError(f"figure file {out} must end in .png or .pdf, got {out.suffix or 'no extension'!r}")
-    if out.is_dir():
-        raise InvalidInputError(f"figure file {out} is a folder")
+    fmt = figure_format(out)
     buffer = io.BytesIO()
     heatmap_figure(table, x, y, fixed).savefig(buffer, format=fmt, dpi=150)
     atomic_write_bytes(out, buffer.getvalue())

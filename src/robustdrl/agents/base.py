@@ -334,10 +334,11 @@ class Agent:
     def save_checkpoint(self, path: str | Path, loop: Any) -> None:
         """Write a checkpoint of this agent in the middle of a learn call (``loop``: that call's
         state) to ``path`` atomically; :meth:`from_checkpoint` resumes it."""
-        from robustdrl.checkpoint import prefixed, pytree_arrays, write_checkpoint
+        from robustdrl.checkpoint import prefixed, write_checkpoint
+        from robustdrl.runs import flatten_pytree
 
         arrays, meta = self._loop_checkpoint(loop)
-        write_checkpoint(path, {**prefixed(pytree_arrays(self.state), "agent"), **arrays},
+        write_checkpoint(path, {**prefixed(flatten_pytree(self.state), "agent"), **arrays},
                          {"run": self.describe(), "metrics": self.metrics, **meta})
 
     @classmethod
@@ -640,14 +641,15 @@ class OffPolicyAgent(Agent):
     # -- checkpoints ---------------------------------------------------------------------------
 
     def _loop_checkpoint(self, loop: OffPolicyLoop) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        from robustdrl.checkpoint import env_snapshot, generator_state, prefixed, pytree_arrays
+        from robustdrl.checkpoint import env_snapshot, generator_state, prefixed
+        from robustdrl.runs import flatten_pytree
 
         size = int(self._buffer.size)
         # An unwrapped buffer's rows past `size` are still zeros: store only the filled ones.
         wrapped = size == self._buffer.capacity
         data = self._buffer.data if wrapped else jax.tree.map(lambda x: x[:size], self._buffer.data)
         env_arrays, env_meta = env_snapshot(self.env)
-        arrays = {**prefixed(pytree_arrays(data), "replay"), **prefixed(env_arrays, "env"),
+        arrays = {**prefixed(flatten_pytree(data), "replay"), **prefixed(env_arrays, "env"),
                   "loop/obs": np.asarray(loop.obs)}
         meta = {
             "loop": {"start_step": loop.start_step, "total_timesteps": loop.total_timesteps,

@@ -753,10 +753,11 @@ class PPO(Agent):
     # -- checkpoints ---------------------------------------------------------------------------
 
     def _loop_checkpoint(self, loop: PPOLoop) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        from robustdrl.checkpoint import env_snapshot, prefixed, pytree_arrays
+        from robustdrl.checkpoint import env_snapshot, prefixed
+        from robustdrl.runs import flatten_pytree
 
         arrays = {
-            **prefixed(pytree_arrays({"obs_stats": loop.obs_stats, "return_stats": loop.return_stats}), "loop"),
+            **prefixed(flatten_pytree({"obs_stats": loop.obs_stats, "return_stats": loop.return_stats}), "loop"),
             "loop/key": np.asarray(jax.device_get(loop.key)), "loop/raw_obs": self._raw_obs,
             "loop/episode_returns": self._episode_returns, "loop/episode_lengths": self._episode_lengths,
             "loop/discounted_returns": self._discounted_returns,

@@ -7,8 +7,9 @@ For every complete cell of each sweep folder: write the policy state in the ship
 reload it exactly as users will (checksum included), and measure its nominal return over
 ``--episodes`` Gymnasium episodes (episode i uses seed i). The index records that figure with a 95%
 percentile-bootstrap CI, beside the sweep's own nominal figure (JAX-native env, other initial
-states). The sweep's robustness rows of every model
-go to ``EXPERIMENT/robustness.csv.gz`` (for ``robustdrl plot pretrained:NAME``). Finally prints the
+states). A cell whose folder holds no trained model (the committed studies keep only their
+tables) keeps the model and index entry already shipped under its name. The sweep's robustness
+rows of every model go to ``EXPERIMENT/robustness.csv.gz`` (for ``robustdrl plot pretrained:NAME``). Finally prints the
 table of nominal returns in docs/pretrained.md.
 """
 
@@ -36,6 +37,7 @@ from robustdrl.pretrained import (
     export_policy,
     load_pretrained,
 )
+from robustdrl.runs import MODEL_FILE
 
 
 def model_name(cell: dict) -> str:
@@ -66,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         experiment = experiment.removesuffix("-quick")
         folder = out / experiment
         folder.mkdir(exist_ok=True)
+        shipped_before = {k: v for k, v in index["models"].items() if k.startswith(experiment + "/")}
+        shipped_rows = (pd.read_csv(folder / ROBUSTNESS_FILE) if (folder / ROBUSTNESS_FILE).is_file()
+                        else pd.DataFrame(columns=["model"]))
         index["models"] = {k: v for k, v in index["models"].items() if not k.startswith(experiment + "/")}
         robustness = []
         for cell_dir in sorted((sweep / "cells").iterdir()):
@@ -73,6 +78,14 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             cell = json.loads((cell_dir / CELL_FILE).read_text())
             name = model_name(cell)
+            if not (cell_dir / MODEL_FILE).is_file():
+                if f"{experiment}/{name}" not in shipped_before:
+                    print(f"{experiment}/{name}: no trained model in {cell_dir} and none shipped; skipped", flush=True)
+                    continue
+                index["models"][f"{experiment}/{name}"] = shipped_before[f"{experiment}/{name}"]
+                robustness.append(shipped_rows[shipped_rows["model"] == name])
+                print(f"{experiment}/{name}: kept the shipped model (no trained model in the cell folder)", flush=True)
+                continue
             agent = Agent.load(cell_dir)
             sha = export_policy(agent, folder / f"{name}.safetensors")
             description = agent.describe()

@@ -228,7 +228,18 @@ def test_fast_path_chunked_and_resumed_runs_equal_the_one_shot_run(case, tmp_pat
 
     algo, env, config, alphas, steps, every, overrides = FAST_CASES[case]
     kwargs = dict(seeds=[0, 1], alphas=alphas, total_timesteps=steps, group_size=2, **overrides)
-    reference = fastpath.train_many(algo, env, config, **kwargs)
+
+    def one_shot(program, inputs, physics, groups, checkpoint, bar):
+        return [fastpath._one_shot_program(program)(*(x[g] for x in inputs), physics) for g in groups]
+
+    with monkeypatch.context() as patch:
+        patch.setattr(fastpath, "_run_in_chunks", one_shot)
+        reference = fastpath.train_many(algo, env, config, **kwargs)
+    monkeypatch.setattr(fastpath, "CHUNK_AGENT_STEPS", 1)  # one phase (rollout) per call: the most chunks
+    chunked = fastpath.train_many(algo, env, config, **kwargs)
+    for name, left in flatten_pytree(reference.states).items():
+        np.testing.assert_array_equal(left, flatten_pytree(chunked.states)[name], err_msg=name)
+    np.testing.assert_array_equal(reference.curve_returns, chunked.curve_returns)
     path = tmp_path / CHECKPOINT_FILE
     original, written = fastpath._write_fast_checkpoint, []
 

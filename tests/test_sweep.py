@@ -6,6 +6,7 @@ JAX compilation cache, so the programs compile once for the whole module.
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -223,6 +224,28 @@ def test_rerun_skips_finished_cells_and_other_experiment_is_refused(reference, t
     other.write_text(TINY.replace("values: [0.8, 1.6]", "values: [0.8, 1.7]"))
     assert run(["sweep", str(other), "--out", str(reference), "--no-progress"]) == 2
     assert "holds results of a different experiment ('tiny')" in capsys.readouterr().err
+
+
+def test_only_runs_a_share_and_shares_from_two_machines_merge_into_the_reference(reference, tiny_file, tmp_path, capsys):
+    machine_a, machine_b = tmp_path / "a", tmp_path / "b"
+    summary = run_sweep(tiny_file, machine_a, progress=False, only=["*__s1"])
+    assert summary.completed == 2 and summary.cells == TINY_CELLS
+    assert done_cells(machine_a) == ["CartPole-v1__qrdqn__cartpole__a0__both__s1", "CartPole-v1__qrdqn__cartpole__a1__both__s1"]
+    assert set(read_table(machine_a)["cell_id"]) == set(done_cells(machine_a))
+    assert run(["sweep", str(tiny_file), "--out", str(machine_b), "--no-progress",
+                "--only", "*__s0", "--only", "*__ppo__*"]) == 0
+    assert len(done_cells(machine_b)) == 3
+    # cells/ copied together: the whole sweep is done and equals the one-machine sweep.
+    for cell in done_cells(machine_b):
+        shutil.copytree(machine_b / "cells" / cell, machine_a / "cells" / cell)
+    summary = run_sweep(tiny_file, machine_a, progress=False)
+    assert summary.completed == 0 and summary.skipped == TINY_CELLS
+    pd.testing.assert_frame_equal(read_table(machine_a), read_table(reference))
+    capsys.readouterr()
+    assert run(["sweep", str(tiny_file), "--out", str(tmp_path / "c"), "--no-progress", "--only", "*__s7"]) == 2
+    err = capsys.readouterr().err
+    assert "--only '*__s7' matches no cell of 'tiny'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "c").exists()
 
 
 def test_sigkill_mid_sweep_then_rerun_gives_the_uninterrupted_table(reference, tiny_file, tmp_path):

@@ -5,7 +5,7 @@ policy keeps its return when the physics change. CVaR, Wang, power and CPW disto
 alternatives (``risk="cvar", risk_param=0.25``; :mod:`robustdrl.risk`).
 """
 
-from robustdrl.agents import ALGOS, QRDQN, SAC, TQC, QRDQNConfig, SACConfig, TQCConfig
+from robustdrl.agents import ALGOS, PPO, QRDQN, SAC, TQC, PPOConfig, QRDQNConfig, SACConfig, TQCConfig
 from robustdrl.envs import make_env
 from robustdrl.errors import InvalidInputError, RunFolderError
 from robustdrl.risk import (
@@ -20,7 +20,7 @@ from robustdrl.risk import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "ALGOS", "QRDQN", "RISK_MEASURES", "SAC", "TQC", "InvalidInputError", "QRDQNConfig", "RiskMeasure", "RunFolderError",
+    "ALGOS", "PPO", "PPOConfig", "QRDQN", "RISK_MEASURES", "SAC", "TQC", "InvalidInputError", "QRDQNConfig", "RiskMeasure", "RunFolderError",
     "SACConfig", "TQCConfig", "load", "make_env",
     "quantile_fractions", "register_risk_measure", "risk_adjusted_value", "risk_value",
 ]

@@ -32,7 +32,8 @@ CHECKPOINT_FORMAT = 1
 _META_KEY = "robustdrl_checkpoint"
 # Wrapper attributes that decide what an env does next (Gymnasium's TimeLimit, OrderEnforcing,
 # PassiveEnvChecker).
-_WRAPPER_FIELDS = ("_elapsed_steps", "_has_reset", "checked_reset", "checked_step", "checked_render")
+_WRAPPER_FIELDS = ("_elapsed_steps", "_has_reset", "checked_reset", "checked_step", "checked_render",
+                   "randomized_episodes")  # the last: robustdrl.randomize.RandomizedEnv's reset count
 # Classic-control simulator state (CartPole, Acrobot, Pendulum and their kin).
 _CLASSIC_FIELDS = ("state", "steps_beyond_terminated", "last_u")
 
@@ -223,6 +224,9 @@ def restore_env(env: Any, arrays: Mapping[str, np.ndarray], meta: Mapping[str, A
     for wrapper, fields in zip(chain[:-1], meta["wrappers"], strict=True):
         for name, value in fields.items():
             setattr(wrapper, name, value)
+    for wrapper in chain[:-1]:
+        if hasattr(wrapper, "reapply"):  # a randomised env: the physics of the episode in progress
+            wrapper.reapply()
     if meta.get("np_random") is not None:
         unwrapped._np_random = generator_from_state(meta["np_random"])
         unwrapped._np_random_seed = meta.get("np_random_seed")

@@ -11,11 +11,13 @@ import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
+from robustdrl import signals
 from robustdrl.checkpoint import CHECKPOINT_FILE
 from robustdrl.configs import INT_LIMIT, show
 from robustdrl.errors import InvalidInputError
@@ -236,13 +238,10 @@ def _train_agent(agent: Any, steps: int, use_jax: bool, folder: Path, progress: 
         return agent
     from robustdrl.fastpath import train_many
 
-    if progress:
-        typer.echo(f"training {agent.algo} on {agent.env_id} with the fully jitted JAX loop (one compiled program)...",
-                   err=True)
     checkpoint = folder / CHECKPOINT_FILE if checkpoint_every or (folder / CHECKPOINT_FILE).exists() else None
     result = train_many(agent.algo, agent.env_id, agent.config, seeds=[agent.seed], alphas=[agent.alpha],
                         penalize=agent.penalize, total_timesteps=steps, checkpoint=checkpoint,
-                        checkpoint_every=checkpoint_every or DEFAULT_FAST_CHECKPOINT_EVERY)
+                        checkpoint_every=checkpoint_every or DEFAULT_FAST_CHECKPOINT_EVERY, progress=progress)
     trained = result.to_agent(0)
     trained.config_name = agent.config_name
     write_tensorboard(folder, trained.metrics)
@@ -517,6 +516,7 @@ def sweep(
     quick: Annotated[bool, typer.Option(help="Run the file's quick: section (fewer seeds, values, steps).")] = False,
     tier: Annotated[str | None, typer.Option(help="Run a named tier of the file's tiers: section (e.g. cpu).")] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    only: Annotated[list[str] | None, typer.Option(help="Run only the cells whose id matches this glob (repeatable), e.g. '*__s2'; the rest stay pending.")] = None,
 ) -> None:
     """Train and evaluate every cell of an experiment; write cells/, results.csv, results.parquet.
 
@@ -525,7 +525,7 @@ def sweep(
     from robustdrl.experiments import load_experiment, run_sweep
 
     spec = load_experiment(experiment, quick=quick, tier=tier)  # everything is checked before anything runs
-    summary = run_sweep(spec, out, backend=backend, workers=workers, address=address, progress=progress)
+    summary = run_sweep(spec, out, backend=backend, workers=workers, address=address, progress=progress, only=only or ())
     typer.echo(
         f"sweep {spec.name}: {summary.cells} cells, {summary.completed} run now, {summary.skipped} already done, "
         f"{len(summary.failures)} failed, in {summary.seconds:.1f} s; {summary.rows} rows in {out / 'results.csv'}"
@@ -582,6 +582,7 @@ def reproduce(
     workers: Annotated[int | None, typer.Option(help="Worker processes / Ray CPUs.")] = None,
     address: Annotated[str | None, typer.Option(help="Ray cluster address (with --backend ray).")] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    only: Annotated[list[str] | None, typer.Option(help="Run only the cells whose id matches this glob (repeatable), e.g. '*__s2'; the rest stay pending.")] = None,
 ) -> None:
     """The paper's experiment in one command: the shipped sweep, then its report (resumable)."""
     from robustdrl.experiments import load_experiment, run_sweep
@@ -591,11 +592,12 @@ def reproduce(
         fail(f"unknown experiment {experiment!r}; allowed: {', '.join(REPRODUCIBLE)}")
     spec = load_experiment(experiment, quick=quick, tier=tier)
     folder = out if out is not None else Path("results") / (f"{experiment}-{spec.tier}" if spec.tier else experiment)
-    _print_projection(spec, folder, workers)
+    _print_projection(spec, folder, workers, only or ())
     if experiment in FULL_COST and spec.tier is None:
         typer.echo(f"note: the full {experiment} experiment is {FULL_COST[experiment]}; consider "
                    "--backend ray --address ADDR on a cluster, or --quick for a smoke run.", err=True)
-    summary = run_sweep(spec, folder, backend=backend, workers=workers, address=address, progress=progress)
+    summary = run_sweep(spec, folder, backend=backend, workers=workers, address=address, progress=progress,
+                        only=only or ())
     report_folder = make_report(folder)
     typer.echo(f"reproduce {experiment}{f' --tier {spec.tier}' if spec.tier else ''}: {summary.cells} cells in {summary.seconds:.0f} s; "
                f"report in {report_folder / 'report.md'}")
@@ -604,7 +606,7 @@ def reproduce(
                           "(rerun the command to retry them)")
 
 
-def _print_projection(spec: Any, folder: Path, workers: int | None) -> None:
+def _print_projection(spec: Any, folder: Path, workers: int | None, only: Sequence[str] = ()) -> None:
     """The projected wall time of the cells still to run, from measured per-step costs."""
     import os
 
@@ -613,16 +615,24 @@ def _print_projection(spec: Any, folder: Path, workers: int | None) -> None:
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     typer.echo(f"{spec.name}{f' --tier {spec.tier}' if spec.tier else ''}: "
-               f"{project(pending_cells(spec, folder), workers or min(2, cores)).describe()}", err=True)
+               f"{project(pending_cells(spec, folder, only), workers or min(2, cores)).describe()}", err=True)
 
 
 def run(argv: list[str] | None = None) -> int:
-    """Run the command line and return its exit code: 2 with a one-line error for bad input."""
+    """Run the command line and return its exit code: 2 with a one-line error for bad input, 130
+    (SIGINT) or 143 (SIGTERM) when a signal stopped it, with nothing half-written left behind."""
     try:
-        # With standalone_mode=False a command's typer.Exit(code) comes back as the return value.
-        code = app(args=argv, standalone_mode=False, prog_name="robustdrl")
+        # SIGINT/SIGTERM stop the command at its next safe point (robustdrl.signals).
+        with signals.stop_on_signals():
+            # With standalone_mode=False a command's typer.Exit(code) comes back as the return value.
+            code = app(args=argv, standalone_mode=False, prog_name="robustdrl")
         if isinstance(code, int):
             return code
+    except signals.Interrupted as exc:
+        written = (f"; checkpoint written to {exc.checkpoint}: rerun the same command (train: with --resume) "
+                   "to continue" if exc.checkpoint else "")
+        typer.echo(f"interrupted by {exc.name}{written}", err=True)
+        return exc.exit_code
     except InvalidInputError as exc:
         # One line whatever the message quotes (a key or file name may hold a newline).
         typer.echo(f"error: {' '.join(str(exc).split())}", err=True)

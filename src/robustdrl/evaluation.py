@@ -31,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
+from robustdrl import signals
 from robustdrl.configs import check_seed, finite_float, show
 from robustdrl.errors import InvalidInputError
 from robustdrl.risk import DEFAULT_RISK
@@ -84,6 +85,7 @@ def _run_envs(policy: BatchPolicy, envs: Sequence[gym.Env], seeds: Sequence[int]
     active = np.ones(n, bool)
     box_shape = envs[0].action_space.shape if isinstance(envs[0].action_space, gym.spaces.Box) else None
     while active.any():
+        signals.check()  # SIGINT/SIGTERM inside signals.stop_on_signals: stop between steps
         actions = np.asarray(policy(obs))
         if actions.shape[:1] != (n,):
             raise InvalidInputError(f"the policy returned actions of shape {actions.shape} for {n} observations")

@@ -21,11 +21,12 @@ statistics updated at every step, linear schedules over the run.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,10 +34,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from robustdrl import signals
 from robustdrl.agents import ppo, qrdqn, tqc
 from robustdrl.configs import check_alpha, check_penalize, check_seed, config_to_dict
 from robustdrl.envs.native import NativeEnv, make_native
 from robustdrl.errors import InvalidInputError
+from robustdrl.randomize import Randomization, draw, episode_key_from, make_randomization
 from robustdrl.replay import Transition, replay_add, replay_init
 from robustdrl.risk import DEFAULT_RISK, check_risk_param
 
@@ -45,6 +48,9 @@ FAST_ALGOS = ("qrdqn", "tqc", "sac", "ppo")
 # ``train_many`` and ``train --backend jax``; auto keeps their host loops so that the shipped
 # experiments' PPO cells (docs/results, pretrained models) are what ``reproduce`` recomputes.
 AUTO_FAST_ALGOS = ("qrdqn",)
+# Agent-steps per compiled chunk (agents vmapped together x env steps): small enough that control
+# comes back to Python within about a second on a CPU, large enough that the calls cost nothing.
+CHUNK_AGENT_STEPS = 4096
 
 
 @dataclass
@@ -61,6 +67,8 @@ class SweepResult:
     curve_steps: np.ndarray  # (n_phases,) env step at the end of each phase (rollout for PPO)
     curve_returns: np.ndarray  # (n_agents, n_phases) mean return of episodes ending in the phase (NaN if none)
     curve_episodes: np.ndarray  # (n_agents, n_phases) episodes ending in the phase
+    env_params: dict[str, Any] = field(default_factory=dict)  # the training physics (nominal if empty)
+    randomize: Randomization = Randomization()  # domain randomisation of the training physics
 
     def state(self, index: int) -> Any:
         return jax.tree.map(lambda x: x[index], self.states)
@@ -71,7 +79,8 @@ class SweepResult:
 
         spec = self.agents[index]
         agent = agent_class(self.algo)(self.env_id, alpha=spec["alpha"], penalize=spec["penalize"],
-                                       seed=spec["seed"], config=self.config)
+                                       seed=spec["seed"], config=self.config, env_params=self.env_params,
+                                       randomize=self.randomize or None)
         agent.config_name = self.config_name
         agent.state = self.state(index)
         agent.num_timesteps = int(self.curve_steps[-1]) if len(self.curve_steps) else 0
@@ -174,7 +183,52 @@ class RunProgram:
     steps_per_phase: int
 
 
-def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: int) -> RunProgram:
+@dataclass(frozen=True)
+class EpisodePhysics:
+    """The training physics of each episode: the run's constant physics, or, with domain
+    randomisation, a draw per episode (:mod:`robustdrl.randomize`) carried in the loop's state as
+    ``(agent key, physics, episodes started)`` per env. Without randomisation that state is None
+    and the program is exactly the one of constant physics."""
+
+    env: NativeEnv
+    randomization: Randomization = Randomization()
+    base: tuple[tuple[str, float], ...] = ()  # user-facing values besides the randomised ones
+
+    def _physics(self, drawn: dict[str, jax.Array]) -> dict[str, jax.Array]:
+        values = {**self.env.family.defaults(), **dict(self.base), **drawn}
+        return {k: jnp.asarray(v, jnp.float32) for k, v in self.env.family.physics(values).items()}
+
+    def _draw(self, key: jax.Array, env_index: Any, episode: Any) -> dict[str, jax.Array]:
+        return self._physics(draw(self.randomization, episode_key_from(key, env_index, episode)))
+
+    def first(self, key: jax.Array, n_envs: int | None = None) -> Any:
+        """The state at the first reset: episode 0 of every env drawn."""
+        if not self.randomization:
+            return None
+        if n_envs is None:
+            return (key, self._draw(key, 0, 0), jnp.int32(1))
+        indices = jnp.arange(n_envs)
+        return (key, jax.vmap(lambda i: self._draw(key, i, 0))(indices), jnp.ones(n_envs, jnp.int32))
+
+    def current(self, episodes: Any, physics: dict[str, jax.Array]) -> dict[str, jax.Array]:
+        """The physics to step with now."""
+        return physics if episodes is None else episodes[1]
+
+    def after(self, episodes: Any, done: jax.Array) -> Any:
+        """Where an episode ended, the next one's draw."""
+        if episodes is None:
+            return None
+        key, physics, started = episodes
+        if done.ndim == 0:
+            fresh = self._draw(key, 0, started)
+        else:
+            fresh = jax.vmap(lambda i, n: self._draw(key, i, n))(jnp.arange(done.shape[0]), started)
+        pick = lambda new, old: jnp.where(done.reshape(done.shape + (1,) * (new.ndim - done.ndim)), new, old)  # noqa: E731
+        return (key, jax.tree.map(pick, fresh, physics), started + done.astype(jnp.int32))
+
+
+def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: int,
+                    episode_physics: EpisodePhysics) -> RunProgram:
     """The off-policy loop of one agent: a warm segment of phases without training, then phases
     of ``train_freq`` env steps each followed by a training phase."""
     freq = pieces.train_freq
@@ -192,33 +246,35 @@ def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: in
         _, env_key, loop_key = jax.random.split(key, 3)
         buffer = replay_init(capacity, (env.obs_dim,), pieces.action_shape, pieces.action_dtype)
         env_state, obs = env.reset(env_key, physics)
-        return (state, buffer, env_state, obs, jnp.float32(0.0), loop_key)
+        return (state, buffer, env_state, obs, jnp.float32(0.0), loop_key, episode_physics.first(key))
 
     def env_step(carry, physics):
-        state, env_state, obs, episode_return, key, step = carry
+        state, env_state, obs, episode_return, key, step, drawn = carry
         key, act_key, reset_key = jax.random.split(key, 3)
         action = pieces.behaviour(state, obs, act_key, step)
-        next_state, next_obs, reward, terminated, truncated = env.step(env_state, pieces.to_env(action), physics)
+        next_state, next_obs, reward, terminated, truncated = env.step(
+            env_state, pieces.to_env(action), episode_physics.current(drawn, physics))
         done = terminated | truncated
         transition = Transition(obs, action, reward, next_obs, terminated, truncated)
         reset_state, reset_obs = env.reset(reset_key, physics)
         env_state = jax.tree.map(lambda r, n: jnp.where(done, r, n), reset_state, next_state)
         finished_return = episode_return + reward
         carry = (state, env_state, jnp.where(done, reset_obs, next_obs),
-                 jnp.where(done, 0.0, finished_return), key, step + 1)
+                 jnp.where(done, 0.0, finished_return), key, step + 1, episode_physics.after(drawn, done))
         return carry, (transition, done, finished_return)
 
     def phase(carry, phase_index, physics, train: bool):
-        state, buffer, env_state, obs, episode_return, key = carry
+        state, buffer, env_state, obs, episode_return, key, drawn = carry
         start = phase_index * freq
-        (state, env_state, obs, episode_return, key, _), (transitions, done, returns) = jax.lax.scan(
-            lambda c, _: env_step(c, physics), (state, env_state, obs, episode_return, key, start), None, length=freq)
+        (state, env_state, obs, episode_return, key, _, drawn), (transitions, done, returns) = jax.lax.scan(
+            lambda c, _: env_step(c, physics), (state, env_state, obs, episode_return, key, start, drawn), None,
+            length=freq)
         buffer = replay_add(buffer, transitions)
         if train:
             state = pieces.train(state, buffer, start, start + freq)
         episodes = done.sum()
         mean_return = jnp.where(episodes > 0, (returns * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
-        return (state, buffer, env_state, obs, episode_return, key), (mean_return, episodes)
+        return (state, buffer, env_state, obs, episode_return, key, drawn), (mean_return, episodes)
 
     def advance(carry, indices, physics, train: bool):
         return jax.lax.scan(lambda c, i: phase(c, i, physics, train), carry, indices)
@@ -227,7 +283,8 @@ def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: in
     return RunProgram(init, begin, advance, ((0, warm_phases, False), (warm_phases, n_phases, True)), steps, freq)
 
 
-def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int) -> RunProgram:
+def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int,
+             episode_physics: EpisodePhysics) -> RunProgram:
     """PPO's host loop as a :class:`RunProgram` of rollouts (one segment); α unused."""
     n_envs, n_steps = config.n_envs, config.n_steps
     n_rollouts = math.ceil(total_timesteps / (n_envs * n_steps))
@@ -235,7 +292,8 @@ def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int) -> Run
     action_dim = env.action_dim if continuous else env.n_actions
     net = ppo.make_network(config, action_dim, continuous)
     reset_many = jax.vmap(env.reset, in_axes=(0, None))
-    step_many = jax.vmap(env.step, in_axes=(0, 0, None))
+    # With domain randomisation every env steps at its own episode's physics.
+    step_many = jax.vmap(env.step, in_axes=(0, 0, 0 if episode_physics.randomization else None))
 
     def policy_obs(stats, raw):
         return ppo.normalize(stats, raw, config.clip_obs) if config.normalize_obs else raw
@@ -253,18 +311,19 @@ def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int) -> Run
         if config.normalize_obs:  # the reset observations enter the statistics first, as on the host
             obs_stats = ppo.running_stats_update(obs_stats, raw_obs)
         zeros = jnp.zeros(n_envs, jnp.float32)
-        return (state, env_states, raw_obs, obs_stats, zeros, zeros, loop_key)
+        return (state, env_states, raw_obs, obs_stats, zeros, zeros, loop_key, episode_physics.first(key, n_envs))
 
     def advance(carry, indices, physics, train: bool):
         def env_step(carry, _):
-            params, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key = carry
+            params, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key, drawn = carry
             key, sample_key, reset_key = jax.random.split(key, 3)
             obs = policy_obs(obs_stats, raw_obs)
             dist = net.apply(params, obs, method=ppo.ActorCritic.policy)
             actions = ppo.sample(sample_key, dist, continuous)
             log_probs = ppo.log_prob(dist, actions, continuous)
             env_actions = jnp.clip(actions, env.action_low, env.action_high) if continuous else actions
-            next_states, next_raw, rewards, terminated, truncated = step_many(env_states, env_actions, physics)
+            next_states, next_raw, rewards, terminated, truncated = step_many(
+                env_states, env_actions, episode_physics.current(drawn, physics))
             done = terminated | truncated
             reset_states, reset_raw = reset_many(jax.random.split(reset_key, n_envs), physics)
             env_states = jax.tree.map(lambda r, n: jnp.where(done.reshape(-1, *[1] * (n.ndim - 1)), r, n),
@@ -284,14 +343,14 @@ def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int) -> Run
                                terminated=terminated, truncated=truncated,
                                next_obs=policy_obs(obs_stats, next_raw))  # the true successor (final obs at an end)
             carry = (params, env_states, returned_raw, obs_stats, return_stats, discounted,
-                     jnp.where(done, 0.0, finished), key)
+                     jnp.where(done, 0.0, finished), key, episode_physics.after(drawn, done))
             return carry, (step, done, finished)
 
         def rollout(carry, index):
-            state, env_states, raw_obs, obs_stats, discounted, episode_returns, key = carry
-            (_, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key), (batch, done, finished) = (
+            state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn = carry
+            (_, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key, drawn), (batch, done, finished) = (
                 jax.lax.scan(env_step, (state.params, env_states, raw_obs, obs_stats, state.return_stats, discounted,
-                                        episode_returns, key), None, length=n_steps))
+                                        episode_returns, key, drawn), None, length=n_steps))
             progress = 1.0 - (index + 1).astype(jnp.float32) * (n_envs * n_steps) / total_timesteps
             lr = scheduled(config.learning_rate, config.lr_schedule, progress)
             clip = jnp.maximum(scheduled(config.clip_range, config.clip_schedule, progress), 1e-8)
@@ -299,7 +358,7 @@ def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int) -> Run
             state, _ = ppo.update(state, batch, lr, clip, config=config, action_dim=action_dim, continuous=continuous)
             episodes = done.sum()
             mean_return = jnp.where(episodes > 0, (finished * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
-            return (state, env_states, raw_obs, obs_stats, discounted, episode_returns, key), (mean_return, episodes)
+            return (state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn), (mean_return, episodes)
 
         return jax.lax.scan(rollout, carry, indices)
 
@@ -332,15 +391,18 @@ def _policy(algo: str, env: NativeEnv, config: Any) -> Callable[[Any, jax.Array]
     return proximal
 
 
-def _make_run(algo: str, env: NativeEnv, config: Any, total_timesteps: int):
+def _make_run(algo: str, env: NativeEnv, config: Any, total_timesteps: int,
+              episode_physics: EpisodePhysics | None = None):
+    episode_physics = episode_physics or EpisodePhysics(env)
     if algo == "qrdqn":
-        return _off_policy_run(env, _qrdqn_pieces(env, config, total_timesteps), total_timesteps)
+        return _off_policy_run(env, _qrdqn_pieces(env, config, total_timesteps), total_timesteps, episode_physics)
     if algo in ("tqc", "sac"):
         from robustdrl.agents.sac import sac_head
 
         head = tqc.tqc_head(config) if algo == "tqc" else sac_head()
-        return _off_policy_run(env, _soft_actor_critic_pieces(env, config, head, total_timesteps), total_timesteps)
-    return _ppo_run(env, config, total_timesteps)
+        return _off_policy_run(env, _soft_actor_critic_pieces(env, config, head, total_timesteps), total_timesteps,
+                               episode_physics)
+    return _ppo_run(env, config, total_timesteps, episode_physics)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -373,6 +435,8 @@ def train_many(
     checkpoint: str | Path | None = None,
     checkpoint_every: int | None = None,
     risk: str | None = None,
+    progress: bool = False,
+    randomize: Any = None,
     **overrides: Any,
 ) -> SweepResult:
     """Train every (seed, α, penalize) combination in one jitted, vmapped program.
@@ -402,6 +466,13 @@ def train_many(
         env steps (whole phases; rollouts for PPO), the loop's whole state written there after
         each. If the file exists, the run resumes from it (after checking it is this run's) and
         ends with the numbers of an uninterrupted run.
+      progress: show a progress bar (tqdm) of env steps per agent.
+      randomize: domain randomisation (:mod:`robustdrl.randomize`): the physics of each episode
+        drawn inside the compiled program, with the same draws as the host loop's for each seed.
+
+    The program runs in chunks of about :data:`CHUNK_AGENT_STEPS` agent-steps, so that control
+    comes back to Python between them (the progress bar, checkpoints, and SIGINT/SIGTERM within
+    :func:`robustdrl.signals.stop_on_signals`); chunking does not change the numbers.
     """
     from robustdrl.agents.base import agent_class
     from robustdrl.configs import replace_config, resolve_named_config
@@ -426,6 +497,8 @@ def train_many(
     config = replace_config(base, overrides) if overrides else base
     risk = getattr(config, "risk", DEFAULT_RISK)
     agents = agents if agents is not None else agent_grid(seeds, alphas, penalize, risk)
+    for spec in agents:
+        cls.valid_penalize(spec["penalize"])  # as the agent classes check it (TQC refuses "test")
     if group_size is not None and (not isinstance(group_size, int) or isinstance(group_size, bool) or group_size < 1):
         raise InvalidInputError(f"group_size must be an integer >= 1 or None, got {group_size!r}")
     if not getattr(cls, "uses_risk", True):
@@ -433,28 +506,32 @@ def train_many(
             raise InvalidInputError(f"{algo} has no return distribution to penalise: alphas must be [0]")
         agents = [{**a, "penalize": "none"} for a in agents]  # as the sweep records these agents
     physics = env.physics(**(env_params or {}))
-    program = _make_run(algo, env, config, total_timesteps)
+    randomization = make_randomization(randomize, env.family, env_id)
+    base = tuple(env.family.validate(env_params or {}, env_id).items())
+    program = _make_run(algo, env, config, total_timesteps, EpisodePhysics(env, randomization, base))
     keys = jnp.stack([jax.random.PRNGKey(a["seed"]) for a in agents])
     params = [qrdqn.risk_params(a["alpha"], a["penalize"], risk) for a in agents]
     inputs = (keys, jnp.stack([r.alpha_train for r in params]), jnp.stack([r.alpha_test for r in params]))
     size = len(agents) if group_size is None else group_size
     groups = [slice(i, i + size) for i in range(0, len(agents), size)]
-    if checkpoint is None:
-        one_shot = _one_shot_program(program)
-        # Dispatched asynchronously; XLA runs the groups in turn.
-        outputs = [one_shot(*(x[g] for x in inputs), physics) for g in groups]
-    else:
-        identity = {"algo": algo, "env_id": env_id, "env_params": dict(env_params or {}),
-                    "config": config_to_dict(config), "agents": agents, "total_timesteps": total_timesteps,
-                    "group_size": size}
-        outputs = _run_checkpointed(program, inputs, physics, groups, Path(checkpoint),
-                                    _check_checkpoint_every(checkpoint_every, program), identity)
+    every = None if checkpoint is None else _check_checkpoint_every(checkpoint_every, program)
+    identity = {"algo": algo, "env_id": env_id, "env_params": dict(env_params or {}),
+                "config": config_to_dict(config), "agents": agents, "total_timesteps": total_timesteps,
+                "group_size": size, **({"randomize": randomization.to_json()} if randomization else {})}
+    target = None if checkpoint is None else _Checkpoint(Path(checkpoint), every, identity)
+    bar = _progress_bar(progress, program, algo, env_id, len(agents), len(groups))
+    try:
+        outputs = _run_in_chunks(program, inputs, physics, groups, target, bar)
+    finally:
+        if bar is not None:
+            bar.close()
     if len(outputs) > 1:
         outputs = [jax.tree.map(lambda *parts: jnp.concatenate(parts), *outputs)]
     states, (returns, episodes) = outputs[0]
     states = jax.block_until_ready(states)
     return SweepResult(algo, env_id, config, config_name, total_timesteps, agents, states, program.steps,
-                       np.asarray(returns, np.float64), np.asarray(episodes))
+                       np.asarray(returns, np.float64), np.asarray(episodes), dict(env_params or {}),
+                       randomization)
 
 
 def _vmapped_start(program: RunProgram):
@@ -473,7 +550,8 @@ def _vmapped_advance(program: RunProgram):
 
 
 def _one_shot_program(program: RunProgram):
-    """A whole group's run, every segment, as one compiled program."""
+    """A whole group's run, every segment, as one compiled program: the reference that the chunked
+    driver is tested (same numbers) and benchmarked (same speed) against."""
     start, advance = _vmapped_start(program), _vmapped_advance(program)
 
     def group(keys, alpha_train, alpha_test, physics):
@@ -494,33 +572,78 @@ def _check_checkpoint_every(checkpoint_every: Any, program: RunProgram) -> int:
     return max(1, checkpoint_every // program.steps_per_phase)
 
 
-def _chunks(program: RunProgram, chunk: int) -> list[tuple[int, int, bool]]:
-    return [(lo, min(lo + chunk, end), train) for first, end, train in program.segments
-            for lo in range(first, end, chunk)]
+def _chunks(program: RunProgram, chunk: int, start: int = 0) -> list[tuple[int, int, bool]]:
+    """The phases from ``start`` on as ``(first, end, train)`` chunks of at most ``chunk`` phases."""
+    chunks = []
+    for first, end, train in program.segments:
+        lo = max(first, start)
+        while lo < end:
+            chunks.append((lo, min(lo + chunk, end), train))
+            lo = chunks[-1][1]
+    return chunks
 
 
-def _run_checkpointed(program: RunProgram, inputs: tuple, physics: Any, groups: list[slice], path: Path,
-                      chunk: int, identity: dict[str, Any]) -> list[Any]:
-    """Each group in chunks of ``chunk`` phases through one compiled chunk program, the loop's carry
-    written to ``path`` after every chunk; an existing checkpoint of the same run is resumed."""
+def _chunk_phases(program: RunProgram, agents: int) -> int:
+    return max(1, CHUNK_AGENT_STEPS // (agents * program.steps_per_phase))
+
+
+@dataclass
+class _Checkpoint:
+    """Where and how often (in phases) a chunked run writes its carry, and whose run it is."""
+
+    path: Path
+    every: int
+    identity: dict[str, Any]
+
+
+def _progress_bar(progress: bool, program: RunProgram, algo: str, env_id: str, agents: int, groups: int):
+    if not progress:
+        return None
+    import sys
+
+    from tqdm.auto import tqdm
+
+    return tqdm(total=int(program.steps[-1]) * groups, desc=f"{algo} {env_id} x{agents} (jit)", unit="step",
+                unit_scale=True, file=sys.stderr, dynamic_ncols=True, smoothing=0.1)
+
+
+def _run_in_chunks(program: RunProgram, inputs: tuple, physics: Any, groups: list[slice],
+                   checkpoint: _Checkpoint | None, bar: Any) -> list[Any]:
+    """Each group through one compiled chunk program, chunk after chunk; between chunks, the
+    progress bar, a checkpoint every ``checkpoint.every`` phases (an existing checkpoint of the
+    same run is resumed), and :func:`robustdrl.signals.check` (on SIGTERM, a checkpoint first)."""
     start = jax.jit(_vmapped_start(program))
-    advance = jax.jit(_vmapped_advance(program), static_argnums=3)
-    carry_shape = lambda group: jax.eval_shape(start, *(x[group] for x in inputs), physics)  # noqa: E731
+    # The carry (replay buffer included) is donated: a chunk updates it in place instead of copying.
+    advance = jax.jit(_vmapped_advance(program), static_argnums=3, donate_argnums=0)
     outputs, position = [], None
-    if path.exists():
-        outputs, position = _read_fast_checkpoint(path, identity, [carry_shape(g) for g in groups])
+    if checkpoint is not None and checkpoint.path.exists():
+        shapes = [jax.eval_shape(start, *(x[g] for x in inputs), physics) for g in groups]
+        outputs, position = _read_fast_checkpoint(checkpoint.path, checkpoint.identity, shapes)
+    per_group = int(program.steps[-1])
     for index in range(len(outputs), len(groups)):
         group = groups[index]
         if position is not None:
             (carry, curves, next_phase), position = position, None
         else:
             carry, curves, next_phase = start(*(x[group] for x in inputs), physics), [], 0
-        for lo, hi, train in _chunks(program, chunk):
-            if lo < next_phase:
-                continue
+        written = next_phase
+        size = len(range(*group.indices(len(inputs[0]))))
+        for lo, hi, train in _chunks(program, _chunk_phases(program, size), next_phase):
             carry, curve = advance(carry, jnp.arange(lo, hi), physics, train)
             curves.append(curve)
-            _write_fast_checkpoint(path, identity, outputs, (carry, curves, hi))
+            # Wait for the chunk: dispatched asynchronously, every chunk would be queued at once and
+            # a signal answered only when the whole run had finished.
+            jax.block_until_ready(curve)
+            if bar is not None:
+                bar.n = index * per_group + int(program.steps[hi - 1])
+                bar.refresh()
+            save = None if checkpoint is None else functools.partial(_write_fast_checkpoint, checkpoint, outputs,
+                                                                     (carry, curves, hi))
+            if save is not None and hi - written >= checkpoint.every:
+                written = hi
+                save()
+            if signals.requested() is not None:
+                signals.check(save)
         outputs.append((carry[0], _joined(curves)))
     return outputs
 
@@ -529,7 +652,7 @@ def _joined(curves: list[Any]) -> Any:
     return jax.tree.map(lambda *parts: jnp.concatenate(parts, axis=1), *curves)
 
 
-def _write_fast_checkpoint(path: Path, identity: dict[str, Any], finished: list[Any], position: tuple) -> None:
+def _write_fast_checkpoint(checkpoint: _Checkpoint, finished: list[Any], position: tuple) -> Path:
     from robustdrl.checkpoint import prefixed, write_checkpoint
     from robustdrl.runs import flatten_pytree
 
@@ -537,7 +660,9 @@ def _write_fast_checkpoint(path: Path, identity: dict[str, Any], finished: list[
     arrays = {**prefixed(flatten_pytree(carry), "carry"), **prefixed(flatten_pytree(_joined(curves)), "curve")}
     for i, output in enumerate(finished):
         arrays.update(prefixed(flatten_pytree(output), f"finished/{i}"))
-    write_checkpoint(path, arrays, {"fast": identity, "finished_groups": len(finished), "next_phase": next_phase})
+    write_checkpoint(checkpoint.path, arrays, {"fast": checkpoint.identity, "finished_groups": len(finished),
+                                               "next_phase": next_phase})
+    return checkpoint.path
 
 
 def _read_fast_checkpoint(path: Path, identity: dict[str, Any], carry_shapes: list[Any]) -> tuple[list[Any], tuple]:

@@ -1,11 +1,11 @@
 """Agents: one file per algorithm. ``ALGOS`` maps the CLI's ``--algo`` names to classes."""
 
 from robustdrl.agents.base import Agent, OffPolicyAgent
-from robustdrl.agents.ppo import PPO
+from robustdrl.agents.ppo import PPO, PPOConfig
 from robustdrl.agents.qrdqn import QRDQN, QRDQNConfig
 from robustdrl.agents.sac import SAC, SACConfig
 from robustdrl.agents.tqc import TQC, TQCConfig
 
 ALGOS: dict[str, type[Agent]] = {"qrdqn": QRDQN, "tqc": TQC, "sac": SAC, "ppo": PPO}
 
-__all__ = ["ALGOS", "QRDQN", "SAC", "TQC", "Agent", "OffPolicyAgent", "QRDQNConfig", "SACConfig", "TQCConfig"]
+__all__ = ["ALGOS", "PPO", "PPOConfig", "QRDQN", "SAC", "TQC", "Agent", "OffPolicyAgent", "QRDQNConfig", "SACConfig", "TQCConfig"]

@@ -17,7 +17,7 @@ import gymnasium as gym
 import jax
 import numpy as np
 
-from robustdrl import runs
+from robustdrl import runs, signals
 from robustdrl.checkpoint import CHECKPOINT_FILE, CheckpointError
 from robustdrl.configs import (
     build_config,
@@ -31,6 +31,7 @@ from robustdrl.configs import (
     show,
 )
 from robustdrl.errors import InvalidInputError, RunFolderError
+from robustdrl.randomize import Randomization, RandomizedEnv, make_randomization
 from robustdrl.replay import ReplayBuffer, replay_add, replay_init, transitions_from_numpy
 from robustdrl.risk import DEFAULT_RISK, check_risk_param, risk_measure
 
@@ -167,9 +168,10 @@ class Agent:
         env_params: dict[str, Any] | None = None,
         risk: str | None = None,
         risk_param: float | None = None,
+        randomize: Any = None,
         **overrides: Any,
     ) -> None:
-        self.penalize = check_penalize(penalize)
+        self.penalize = self.valid_penalize(penalize)
         if risk is not None:
             if not self.uses_risk and risk != DEFAULT_RISK:
                 raise InvalidInputError(f"{self.algo} has no return distribution: risk measures need qrdqn or tqc, "
@@ -186,6 +188,9 @@ class Agent:
             self.env, self.env_id = None, None
             if observation_space is None or action_space is None:
                 raise InvalidInputError("an agent without an env needs observation_space and action_space")
+        self.randomization = self._check_randomize(randomize)
+        if self.randomization and self.env is not None:
+            self.env = RandomizedEnv(self.env, self.randomization, self.seed)
         self.observation_space, self.action_space = observation_space, action_space
         self._check_spaces(observation_space, action_space)
         self.obs_shape = tuple(observation_space.shape)
@@ -198,6 +203,25 @@ class Agent:
         self._dummy_key = jax.random.PRNGKey(0)
         self._build()
         self.state = self._init_state(jax.random.PRNGKey(self.seed))
+
+    def _check_randomize(self, randomize: Any) -> Randomization:
+        """Domain randomisation (:mod:`robustdrl.randomize`), checked against the env's parameters."""
+        if not randomize:
+            return Randomization()
+        family = getattr(self.env, "family", None)
+        if family is None and self.env is None and self.env_id is not None:
+            from robustdrl.envs import param_family
+
+            family = param_family(self.env_id)
+        if family is None:
+            raise InvalidInputError("randomize needs an env with perturbable physics (an env id, or an env "
+                                    "from robustdrl.make_env)")
+        return make_randomization(randomize, family, self.env_id or family.name)
+
+    @classmethod
+    def valid_penalize(cls, penalize: Any) -> str:
+        """``penalize`` checked for this algorithm, for every entry point (agents, the fast path)."""
+        return check_penalize(penalize)
 
     @property
     def risk(self) -> str:
@@ -267,6 +291,7 @@ class Agent:
             "action_space": space_to_json(self.action_space),
             "num_timesteps": self.num_timesteps,
             "versions": runs.library_versions(),
+            **({"randomize": self.randomization.to_json()} if self.randomization else {}),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -321,6 +346,7 @@ class Agent:
             observation_space=space_from_json(info["observation_space"], "observation_space"),
             action_space=space_from_json(info["action_space"], "action_space"),
             env_params=dict(info.get("env_params") or {}),  # an env built from its id gets the run's physics
+            randomize=info.get("randomize"),
         )
         if env is None:
             agent.env_id = info.get("env_id")
@@ -421,6 +447,17 @@ class Agent:
         loop.elapsed = time.perf_counter() - started
         self.save(log_dir)
         self.save_checkpoint(Path(log_dir) / CHECKPOINT_FILE, loop)
+
+    def _stop_if_signalled(self, log_dir: str | Path | None, loop: Any, started: float) -> None:
+        """At a point where the loop's state is whole: raise :class:`robustdrl.signals.Interrupted`
+        if SIGINT/SIGTERM came, after writing a checkpoint into ``log_dir`` on SIGTERM (if given)."""
+        def write() -> Path | None:
+            if log_dir is None:
+                return None
+            self._checkpoint_into(log_dir, loop, started)
+            return Path(log_dir) / CHECKPOINT_FILE
+
+        signals.check(write)
 
     # -- evaluation ------------------------------------------------------------------------------
 
@@ -557,8 +594,10 @@ class OffPolicyAgent(Agent):
                     self._show_progress(bar, self.num_timesteps - loop.start_step)
                 if callback is not None and (self.num_timesteps - loop.start_step) % callback_every == 0:
                     callback(self)
-                if not any(pending.values()) and checkpoints.due(self.num_timesteps):
-                    self._checkpoint_into(log_dir, loop, started)
+                if not any(pending.values()):
+                    if checkpoints.due(self.num_timesteps):
+                        self._checkpoint_into(log_dir, loop, started)
+                    self._stop_if_signalled(log_dir if checkpoint_every else None, loop, started)
         finally:
             self._close_logging(writer, bar)
         jax.block_until_ready(self.state)

@@ -56,6 +56,7 @@ from robustdrl.agents.base import Agent, CheckpointSchedule, check_checkpoint_ev
 from robustdrl.configs import check_fields, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.networks import ACTIVATIONS, MLP
+from robustdrl.randomize import RandomizedEnv
 
 SCHEDULES = ("constant", "linear")
 
@@ -585,8 +586,14 @@ class PPO(Agent):
 
         if self.env_id is None:
             raise InvalidInputError("PPO trains on copies of the env and needs a registered env id, not an instance")
-        env_id, params = self.env_id, dict(self.env_params)
-        return gym.vector.SyncVectorEnv([lambda: make_env(env_id, **params) for _ in range(self.config.n_envs)],
+        env_id, params, randomization, seed = self.env_id, dict(self.env_params), self.randomization, self.seed
+
+        def make(index: int) -> gym.Env:
+            env = make_env(env_id, **params)
+            # Each of the n_envs envs draws its own physics stream (robustdrl.randomize).
+            return RandomizedEnv(env, randomization, seed, index) if randomization else env
+
+        return gym.vector.SyncVectorEnv([functools.partial(make, i) for i in range(self.config.n_envs)],
                                         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
     def learn(self, total_timesteps: int, progress_bar: bool = False, log_dir: str | Path | None = None,
@@ -622,6 +629,7 @@ class PPO(Agent):
                 self._show_progress(bar, min(self.num_timesteps - loop.start_step, loop.total_timesteps))
                 if checkpoints.due(self.num_timesteps):
                     self._checkpoint_into(log_dir, loop, started)
+                self._stop_if_signalled(log_dir if checkpoint_every else None, loop, started)
         finally:
             self._close_logging(writer, bar)
         self.last_train_metrics = loop.last_metrics

@@ -594,13 +594,13 @@ class TQC(SoftActorCriticAgent):
     config_class = TQCConfig
     named_configs = CONFIGS
 
-    def __init__(self, env: str | gym.Env | None, alpha: float = 0.0, penalize: str = "both", seed: int = 0,
-                 config: str | TQCConfig | None = None, **kwargs: Any) -> None:
+    @classmethod
+    def valid_penalize(cls, penalize: Any) -> str:
         if penalize == "test":
             raise InvalidInputError(
                 "penalize='test' has no meaning for TQC: the penalty acts through the actor's training loss "
                 "and the evaluation policy is the actor's mean action; use 'both' (or 'train'), or 'none'")
-        super().__init__(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **kwargs)
+        return super().valid_penalize(penalize)
 
     @property
     def effective_alpha(self) -> float:

@@ -184,6 +184,15 @@ def make_env(env_id: str, **params: Any) -> PerturbableEnv:
     return env
 
 
+def param_family(env_id: str) -> ParamFamily:
+    """The parameter family of ``env_id`` (names, ranges, the map to simulator attributes)."""
+    env = make_env(env_id)
+    try:
+        return env.family
+    finally:
+        env.close()
+
+
 def param_specs(env_id: str) -> list[ParamSpec]:
     """The perturbable parameters of ``env_id``: name, default, valid range, unit, description."""
     env = make_env(env_id)
@@ -196,4 +205,4 @@ def param_specs(env_id: str) -> list[ParamSpec]:
     return specs
 
 
-__all__ = ["ParamFamily", "ParamSpec", "PerturbableEnv", "make_env", "nominal_value", "param_specs"]
+__all__ = ["ParamFamily", "ParamSpec", "PerturbableEnv", "make_env", "nominal_value", "param_family", "param_specs"]

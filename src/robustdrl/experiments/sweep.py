@@ -19,18 +19,21 @@ from __future__ import annotations
 
 import csv
 import fcntl
+import fnmatch
 import io
 import json
 import os
 import shutil
+import signal
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from robustdrl import signals
 from robustdrl.errors import InvalidInputError
 from robustdrl.experiments.spec import Cell, Experiment, load_experiment
 from robustdrl.experiments.worker import (
@@ -50,6 +53,8 @@ SET_RESULTS_CSV = "set_results.csv"  # with evaluation.set: every cell's set-gri
 SEARCH_CSV = "search.csv"  # with evaluation.search: one row per cell
 FAILURES_CSV = "failures.csv"
 LOCK_FILE = ".lock"
+SIGNAL_POLL_S = 0.25  # how often the driver looks for SIGINT/SIGTERM while cells run
+WORKER_GRACE_S = 60.0  # how long stopped workers may take to write their checkpoints
 REBUILD_EVERY_S = 30.0
 
 
@@ -129,6 +134,7 @@ def _init_local_worker(counter: Any, pin: bool, parent: int) -> None:
     from robustdrl.experiments.worker import configure_worker
 
     _die_with_parent(parent)
+    signals.install()  # the driver forwards SIGINT/SIGTERM: stop at the next safe point
     core = None
     if pin:
         with counter.get_lock():
@@ -156,7 +162,7 @@ def run_local(units: list[dict[str, Any]], cells_dir: Path, workers: int) -> Ite
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    from robustdrl.experiments.worker import run_unit
+    from robustdrl.experiments.worker import run_unit_in_worker
 
     context = multiprocessing.get_context("spawn")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
@@ -164,10 +170,13 @@ def run_local(units: list[dict[str, Any]], cells_dir: Path, workers: int) -> Ite
     counter = context.Value("i", 0)
     with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_local_worker,
                              initargs=(counter, pin, os.getpid())) as pool:
-        futures = {pool.submit(run_unit, unit, str(cells_dir)): unit for unit in units}
+        futures = {pool.submit(run_unit_in_worker, unit, str(cells_dir)): unit for unit in units}
         try:
             while futures:
-                done, _ = wait(futures, return_when=FIRST_COMPLETED)
+                done, _ = wait(futures, timeout=SIGNAL_POLL_S, return_when=FIRST_COMPLETED)
+                if signals.requested() is not None:
+                    _stop_local_workers(pool, signals.requested())
+                    signals.check()
                 for future in done:
                     unit = futures.pop(future)
                     try:
@@ -180,6 +189,25 @@ def run_local(units: list[dict[str, Any]], cells_dir: Path, workers: int) -> Ite
             for future in futures:
                 future.cancel()
             raise
+
+
+def _stop_local_workers(pool: Any, signum: int) -> None:
+    """Forward the signal to every worker (each stops at its next safe point, writing a checkpoint
+    on SIGTERM), give them ``WORKER_GRACE_S`` to do so, then kill what is left."""
+    processes = list(getattr(pool, "_processes", {}).values())
+    for process in processes:
+        try:
+            os.kill(process.pid, signum)
+        except (OSError, TypeError):
+            pass
+    deadline = time.monotonic() + WORKER_GRACE_S
+    for process in processes:
+        process.join(max(0.0, deadline - time.monotonic()))
+    for process in processes:
+        if process.is_alive():
+            process.kill()
+            process.join(5)
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def run_ray(units: list[dict[str, Any]], cells_dir: Path, workers: int,
@@ -203,7 +231,11 @@ def run_ray(units: list[dict[str, Any]], cells_dir: Path, workers: int,
         task = ray.remote(num_cpus=1, max_retries=0)(run_unit).options(runtime_env={"env_vars": dict(WORKER_ENV)})
         refs = {task.remote(unit, str(cells_dir)): unit for unit in units}
         while refs:
-            ready, _ = ray.wait(list(refs), num_returns=1)
+            ready, _ = ray.wait(list(refs), num_returns=1, timeout=SIGNAL_POLL_S)
+            if signals.requested() is not None:
+                for ref in refs:  # tasks cannot checkpoint on the way out: they resume from the last one
+                    ray.cancel(ref, force=True)
+                signals.check()
             for ref in ready:
                 unit = refs.pop(ref)
                 try:
@@ -330,11 +362,25 @@ def _unit_order(unit: dict[str, Any]) -> int:
     return min(c["seed"] for c in unit["cells"])
 
 
-def pending_cells(experiment: Experiment, out: str | Path) -> list[Cell]:
+def select_cells(experiment: Experiment, only: Sequence[str] = ()) -> list[Cell]:
+    """The cells whose id matches one of the ``fnmatch`` patterns ``only`` (all cells when empty)."""
+    cells = experiment.cells()
+    if isinstance(only, str):
+        only = (only,)
+    if not only:
+        return cells
+    for pattern in only:
+        if not any(fnmatch.fnmatchcase(c.cell_id, pattern) for c in cells):
+            raise InvalidInputError(f"--only {pattern!r} matches no cell of {experiment.name!r}; "
+                                    f"cell ids look like {cells[0].cell_id!r}")
+    return [c for c in cells if any(fnmatch.fnmatchcase(c.cell_id, p) for p in only)]
+
+
+def pending_cells(experiment: Experiment, out: str | Path, only: Sequence[str] = ()) -> list[Cell]:
     """The cells of ``experiment`` not finished in ``out``, in the order the sweep runs them
     (seed-major: a sweep stopped part-way has whole seeds of every variant)."""
     cells_dir = Path(out) / "cells"
-    todo = [c for c in experiment.cells() if not is_complete(cells_dir / c.cell_id)]
+    todo = [c for c in select_cells(experiment, only) if not is_complete(cells_dir / c.cell_id)]
     return sorted(todo, key=lambda c: c.seed)
 
 
@@ -349,6 +395,32 @@ def _discard_incomplete(experiment: Experiment, cells_dir: Path) -> None:
             shutil.rmtree(path, ignore_errors=True)
 
 
+def _collect_statuses(runner: Iterator[list[dict[str, Any]]], summary: SweepSummary, bar: Any,
+                      on_unit: Callable[[list[dict[str, Any]]], None] | None, rebuild: Callable[[], Any]) -> None:
+    """Count each finished unit's statuses into ``summary``; results.csv rebuilt every few minutes."""
+    last_rebuild = time.perf_counter()
+    for statuses in runner:
+        for status in statuses:
+            if status["ok"]:
+                summary.completed += 1
+            else:
+                summary.failures[status["cell_id"]] = status.get("error", "failed")
+        if bar is not None:
+            bar.update(len(statuses))
+            bar.set_postfix(failed=len(summary.failures), refresh=False)
+        if on_unit is not None:
+            on_unit(statuses)
+        if time.perf_counter() - last_rebuild > REBUILD_EVERY_S:
+            rebuild()
+            last_rebuild = time.perf_counter()
+
+
+def _remove_staging(cells_dir: Path) -> None:
+    """Staging folders of cells a stopped worker was writing (their checkpoints stay)."""
+    for path in cells_dir.glob(f"{STAGING_PREFIX}*"):
+        shutil.rmtree(path, ignore_errors=True)
+
+
 def run_sweep(
     experiment: Experiment | str | Path,
     out: str | Path,
@@ -359,6 +431,7 @@ def run_sweep(
     tier: str | None = None,
     progress: bool = True,
     on_unit: Callable[[list[dict[str, Any]]], None] | None = None,
+    only: Sequence[str] = (),
 ) -> SweepSummary:
     """Train and evaluate every cell of ``experiment`` not already finished in ``out``.
 
@@ -372,6 +445,9 @@ def run_sweep(
       tier: with a path, load the file's named tier (``tiers:``).
       progress: show a progress bar on stderr.
       on_unit: called with the statuses of each finished unit (for callers that report progress).
+      only: cell-id patterns (``fnmatch``, e.g. ``*__s2``): run only the matching cells, leaving
+        the others pending, to share one sweep among machines whose ``cells/`` folders are then
+        copied together. The folder still belongs to the whole experiment.
 
     Returns a :class:`SweepSummary`; failing cells are recorded there, in ``failures.csv`` and in
     ``cells/<id>/error.txt``, never raised. Bad input raises :class:`InvalidInputError` before
@@ -393,6 +469,7 @@ def run_sweep(
             raise InvalidInputError("--backend ray needs Ray: pip install 'robustdrl[ray]'") from None
     if not isinstance(experiment, Experiment):
         experiment = load_experiment(experiment, quick=quick, tier=tier)
+    selected = select_cells(experiment, only)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InvalidInputError(f"--out {out} exists and is not a folder")
@@ -409,7 +486,7 @@ def run_sweep(
         _discard_incomplete(experiment, cells_dir)
         cells = experiment.cells()
         finished = {c.cell_id for c in cells if is_complete(cells_dir / c.cell_id)}
-        units = [u for u in build_units(cells, experiment.checkpoint_every) if any(c["cell_id"] not in finished for c in u["cells"])]
+        units = [u for u in build_units(selected, experiment.checkpoint_every) if any(c["cell_id"] not in finished for c in u["cells"])]
         # Seed-major order (stable): a sweep stopped part-way has whole seeds of every variant
         # rather than every seed of the first variants. Units are independent, so the order
         # changes no cell's numbers.
@@ -426,22 +503,18 @@ def run_sweep(
         if units:
             runner = (run_local(units, cells_dir, workers) if backend == "local"
                       else run_ray(units, cells_dir, workers, address))
-            last_rebuild = time.perf_counter()
             try:
-                for statuses in runner:
-                    for status in statuses:
-                        if status["ok"]:
-                            summary.completed += 1
-                        else:
-                            summary.failures[status["cell_id"]] = status.get("error", "failed")
-                    if bar is not None:
-                        bar.update(len(statuses))
-                        bar.set_postfix(failed=len(summary.failures), refresh=False)
-                    if on_unit is not None:
-                        on_unit(statuses)
-                    if time.perf_counter() - last_rebuild > REBUILD_EVERY_S:
-                        rebuild_results(experiment, out)
-                        last_rebuild = time.perf_counter()
+                with signals.stop_on_signals():
+                    _collect_statuses(runner, summary, bar, on_unit, lambda: rebuild_results(experiment, out))
+            except signals.Interrupted as exc:
+                # Workers stopped (checkpointing on SIGTERM); finished cells stay, nothing half-written.
+                if bar is not None:
+                    bar.close()
+                _remove_staging(cells_dir)
+                rebuild_results(experiment, out)
+                write_failures(out, summary.failures)
+                exc.checkpoint = exc.checkpoint or (cells_dir if exc.signum == signal.SIGTERM else None)
+                raise
             except Exception:
                 # The backend itself broke (not a cell): keep what finished, say what happened.
                 if bar is not None:
@@ -456,4 +529,4 @@ def run_sweep(
     return summary
 
 
-__all__ = ["BACKENDS", "SweepSummary", "build_units", "pending_cells", "rebuild_results", "run_local", "run_ray", "run_sweep"]
+__all__ = ["BACKENDS", "SweepSummary", "build_units", "pending_cells", "select_cells", "rebuild_results", "run_local", "run_ray", "run_sweep"]

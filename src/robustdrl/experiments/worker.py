@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 import tempfile
 import time
 import traceback
@@ -227,4 +228,16 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
     return statuses
 
 
-__all__ = ["MARKER", "WORKER_ENV", "configure_worker", "is_complete", "run_unit"]
+def run_unit_in_worker(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
+    """:func:`run_unit` in a pool's worker process: stopped by a signal (the cell's checkpoint
+    written first on SIGTERM), the process exits with 130 / 143 rather than take the next unit."""
+    from robustdrl import signals
+
+    try:
+        return run_unit(unit, cells_dir)
+    except signals.Interrupted as exc:
+        sys.stderr.flush()
+        os._exit(exc.exit_code)
+
+
+__all__ = ["MARKER", "WORKER_ENV", "configure_worker", "is_complete", "run_unit", "run_unit_in_worker"]

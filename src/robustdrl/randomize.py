@@ -1,0 +1,202 @@
+"""Domain randomisation: training physics drawn afresh for every episode.
+
+The standard robust-RL baseline (Tobin et al. 2017; RRLS's domain-randomisation wrapper): instead
+of a risk-averse objective at nominal physics, train over a distribution of physics. A
+:class:`Randomization` names, for each perturbable parameter, a box ``low:high`` (uniform) or a
+list of values (uniform over the list); the other parameters stay at the run's ``env_params``.
+
+Episode ``k`` of env ``i`` of a run with seed ``s`` uses the draw of
+``fold_in(fold_in(fold_in(PRNGKey(s), STREAM), i), k)``: a pure function of the seed and the
+episode's index, so the same seed gives the same physics sequence on the host loop (Gymnasium envs,
+:class:`RandomizedEnv`) and on the fast path (JAX-native envs, drawn inside the compiled program),
+and a resumed run goes on with the draws of an uninterrupted one. Evaluation is unaffected: the
+robustness grid is the same as for every other agent.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from robustdrl.configs import show
+from robustdrl.envs.params import ParamFamily
+from robustdrl.errors import InvalidInputError
+
+STREAM = 0x52414E44  # "RAND": the randomisation's own random stream, apart from the agent's
+MAX_CHOICES = 10_000
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Per parameter, a box ``(low, high)`` or a tuple of values; in the order given."""
+
+    boxes: tuple[tuple[str, float, float], ...] = ()
+    choices: tuple[tuple[str, tuple[float, ...]], ...] = ()
+
+    @property
+    def names(self) -> list[str]:
+        return [name for name, _, _ in self.boxes] + [name for name, _ in self.choices]
+
+    def __bool__(self) -> bool:
+        return bool(self.boxes or self.choices)
+
+    def to_json(self) -> dict[str, Any]:
+        """``{name: [low, high]}`` for a box, ``{name: {"values": [...]}}`` for a list."""
+        data: dict[str, Any] = {name: [low, high] for name, low, high in self.boxes}
+        data.update({name: {"values": list(values)} for name, values in self.choices})
+        return data
+
+    def describe(self) -> str:
+        parts = [f"{name}={low:g}:{high:g}" for name, low, high in self.boxes]
+        parts += [f"{name}={','.join(f'{v:g}' for v in values)}" for name, values in self.choices]
+        return " ".join(parts)
+
+
+def _spec_text(name: str, spec: Any) -> str:
+    return f"--randomize {name}={spec}" if isinstance(spec, str) else f"randomize {name}: {show(spec)}"
+
+
+def _number(text: Any, name: str, spec: Any) -> float:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        value = math.nan
+    if isinstance(text, bool) or not math.isfinite(value):
+        raise InvalidInputError(f"{_spec_text(name, spec)}: bounds and values must be finite numbers, "
+                                "e.g. pole_length=0.5:2.0 (a box) or pole_length=0.5,1,2 (a list)")
+    return value
+
+
+def _one_parameter(name: str, spec: Any, family: ParamFamily, env_id: str) -> tuple[str, Any]:
+    """``("box", (low, high))`` or ``("choices", values)``, every number checked against the parameter's range."""
+    if isinstance(spec, str):
+        text = spec.strip()
+        if ":" in text:
+            parts = text.split(":")
+            if len(parts) != 2:
+                raise InvalidInputError(f"{_spec_text(name, spec)}: a box is low:high, e.g. pole_length=0.5:2.0")
+            kind, numbers = "box", [_number(p, name, spec) for p in parts]
+        else:
+            kind, numbers = "choices", [_number(p, name, spec) for p in text.split(",")]
+    elif isinstance(spec, Sequence) and len(spec) == 2:
+        kind, numbers = "box", [_number(p, name, spec) for p in spec]
+    elif isinstance(spec, Mapping) and set(spec) == {"values"} and isinstance(spec["values"], Sequence) \
+            and not isinstance(spec["values"], str):
+        kind, numbers = "choices", [_number(p, name, spec) for p in spec["values"]]
+    else:
+        raise InvalidInputError(f"{_spec_text(name, spec)}: expected low:high or v1,v2,... (in a file: "
+                                "[low, high] or {values: [v1, v2, ...]})")
+    checked = [family.validate({name: v}, env_id)[name] for v in numbers]
+    if kind == "box":
+        low, high = checked
+        if not low < high:
+            raise InvalidInputError(f"{_spec_text(name, spec)}: a box needs low < high, got {low:g}:{high:g}")
+        return kind, (low, high)
+    if not 1 <= len(checked) <= MAX_CHOICES:
+        raise InvalidInputError(f"{_spec_text(name, spec)}: a list needs 1 to {MAX_CHOICES} values")
+    return kind, tuple(checked)
+
+
+def make_randomization(spec: Randomization | Mapping[str, Any] | Sequence[str] | None, family: ParamFamily,
+                       env_id: str) -> Randomization:
+    """A checked :class:`Randomization` from ``{name: "low:high" | "v1,v2" | [low, high] |
+    {"values": [...]}}``, from the CLI's ``["name=low:high", ...]``, or an existing one (rechecked)."""
+    if spec is None:
+        return Randomization()
+    if isinstance(spec, Randomization):
+        spec = spec.to_json()
+    if isinstance(spec, str):
+        spec = [spec]
+    if not isinstance(spec, Mapping):
+        items: dict[str, Any] = {}
+        for item in spec:
+            if not isinstance(item, str) or "=" not in item:
+                raise InvalidInputError(f"--randomize expects NAME=LOW:HIGH or NAME=V1,V2,... "
+                                        f"(e.g. pole_length=0.5:2.0), got {show(item)}")
+            name, text = (part.strip() for part in item.split("=", 1))
+            if name in items:
+                raise InvalidInputError(f"--randomize names {name} twice")
+            items[name] = text
+        spec = items
+    boxes, choices = [], []
+    for name, value in spec.items():
+        if not isinstance(name, str):
+            raise InvalidInputError(f"randomize: parameter names must be strings, got {show(name)}")
+        kind, data = _one_parameter(name, value, family, env_id)
+        if kind == "box":
+            boxes.append((name, *data))
+        else:
+            choices.append((name, data))
+    return Randomization(tuple(boxes), tuple(choices))
+
+
+def episode_key_from(agent_key: jax.Array, env_index: Any, episode: Any) -> jax.Array:
+    """The key of episode ``episode`` of env ``env_index`` of the run whose key is ``agent_key``
+    (``PRNGKey(seed)``; traceable)."""
+    key = jax.random.fold_in(agent_key, STREAM)
+    return jax.random.fold_in(jax.random.fold_in(key, env_index), episode)
+
+
+def episode_key(seed: Any, env_index: Any, episode: Any) -> jax.Array:
+    """The key of episode ``episode`` of env ``env_index`` of a run with ``seed`` (traceable)."""
+    return episode_key_from(jax.random.PRNGKey(seed), env_index, episode)
+
+
+def draw(randomization: Randomization, key: jax.Array) -> dict[str, jax.Array]:
+    """One draw of every randomised parameter (float32 scalars; pure, jit/vmap friendly)."""
+    values: dict[str, jax.Array] = {}
+    for index, (name, low, high) in enumerate(randomization.boxes):
+        values[name] = jax.random.uniform(jax.random.fold_in(key, index), (), jnp.float32, low, high)
+    offset = len(randomization.boxes)
+    for index, (name, options) in enumerate(randomization.choices):
+        pick = jax.random.randint(jax.random.fold_in(key, offset + index), (), 0, len(options))
+        values[name] = jnp.asarray(options, jnp.float32)[pick]
+    return values
+
+
+_DRAW = jax.jit(draw, static_argnums=0)
+
+
+def host_draw(randomization: Randomization, seed: int, env_index: int, episode: int) -> dict[str, float]:
+    """:func:`draw` for one episode, as Python floats (for a Gymnasium env's ``set_params``)."""
+    values = _DRAW(randomization, episode_key(seed, env_index, episode))
+    bounds = {name: (low, high) for name, low, high in randomization.boxes}
+    # float32 draws, kept inside the box as given (its bounds need not be float32 numbers)
+    return {name: min(max(float(np.float32(value)), bounds[name][0]), bounds[name][1]) if name in bounds
+            else float(np.float32(value)) for name, value in values.items()}
+
+
+class RandomizedEnv(gym.Wrapper):
+    """A :class:`robustdrl.envs.PerturbableEnv` whose randomised parameters are redrawn at every reset.
+
+    ``randomized_episodes`` counts the resets so far: it is saved in a checkpoint (with the other wrappers'
+    counters) and :meth:`reapply` restores the current episode's physics after a restore.
+    """
+
+    def __init__(self, env: gym.Env, randomization: Randomization, seed: int, env_index: int = 0) -> None:
+        super().__init__(env)
+        self.randomization, self.seed, self.env_index = randomization, int(seed), int(env_index)
+        self.randomized_episodes = 0
+        self.current: dict[str, float] = {}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        self.current = host_draw(self.randomization, self.seed, self.env_index, self.randomized_episodes)
+        self.randomized_episodes += 1
+        self.env.set_params(**self.current)
+        return self.env.reset(seed=seed, options=options)
+
+    def reapply(self) -> None:
+        """Set the physics of the episode in progress again (after its state was restored)."""
+        if self.randomized_episodes:
+            self.current = host_draw(self.randomization, self.seed, self.env_index, self.randomized_episodes - 1)
+            self.env.set_params(**self.current)
+
+
+__all__ = ["RandomizedEnv", "Randomization", "draw", "episode_key", "episode_key_from", "host_draw", "make_randomization"]

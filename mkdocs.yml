@@ -70,5 +70,7 @@ nav:
       - experiments: api/experiments.md
       - fastpath: api/fastpath.md
       - risk: api/risk.md
+      - randomize: api/randomize.md
       - checkpoint: api/checkpoint.md
+      - signals: api/signals.md
       - report: api/report.md

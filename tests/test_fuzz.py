@@ -121,6 +121,41 @@ values_text = st.one_of(
 )
 
 
+randomize_value = st.one_of(
+    number_text, st.tuples(number_text, number_text).map(":".join),
+    st.lists(number_text, min_size=1, max_size=4).map(",".join), st.text(max_size=12),
+    st.lists(st.one_of(st.floats(allow_nan=True), st.integers(), st.text(max_size=4), st.none()), max_size=3),
+    st.fixed_dictionaries({"values": st.lists(st.one_of(st.floats(), st.booleans(), st.text(max_size=3)), max_size=3)}),
+    st.none(), st.booleans(), st.floats(),
+)
+randomize_name = st.one_of(st.sampled_from(["pole_length", "pole_mass", "cart_mass", "gravity", "force_mag", "length"]),
+                           st.text(max_size=8))
+
+
+@fuzz(200)
+@given(st.one_of(
+    st.dictionaries(randomize_name, randomize_value, max_size=3),
+    st.lists(st.one_of(st.tuples(randomize_name, randomize_value).map(lambda t: f"{t[0]}={t[1]}"),
+                       st.text(max_size=16)), max_size=3),
+))
+def test_randomize(spec):
+    from robustdrl.envs import param_family
+    from robustdrl.randomize import make_randomization
+
+    family = param_family("CartPole-v1")
+    try:
+        randomization = make_randomization(spec, family, "CartPole-v1")
+    except InvalidInputError as exc:
+        assert "\n" not in str(exc) and len(str(exc)) < 600
+        return
+    for name, low, high in randomization.boxes:
+        spec_ = family.spec(name)
+        assert spec_.low <= low < high <= spec_.high
+    for _, values in randomization.choices:
+        assert values and all(math.isfinite(v) for v in values)
+    assert make_randomization(randomization.to_json(), family, "CartPole-v1") == randomization
+
+
 @fuzz(100)
 @given(values_text)
 def test_values(spec):

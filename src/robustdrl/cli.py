@@ -93,6 +93,9 @@ def train(
              "gymnasium.")] = "auto",
     cores: Annotated[int | None, typer.Option(
         help="Pin training to this many CPU cores (small networks train ~1.5x faster on one pinned core).")] = None,
+    randomize: Annotated[list[str] | None, typer.Option(
+        help="Domain randomisation: NAME=LOW:HIGH (uniform) or NAME=V1,V2,... (repeatable); the training "
+             "physics are drawn afresh every episode.")] = None,
 ) -> None:
     """Train an agent and write its run folder (config.json, model.safetensors, metrics.csv, tb/).
 
@@ -102,7 +105,7 @@ def train(
     """
     _check_train_args(steps, seed, checkpoint_every, out, overwrite)
     _pin_cores(cores)
-    agent = _build_agent(algo, env, alpha, penalize, seed, config, set_ or [], risk, risk_param)
+    agent = _build_agent(algo, env, alpha, penalize, seed, config, set_ or [], risk, risk_param, randomize)
     use_jax = _use_fast_path(backend, algo, env)
     partial = out.parent / f".{out.name}.partial"
     agent = _resume_or_start(agent, partial, steps, resume, use_jax)
@@ -160,14 +163,16 @@ def _pin_cores(cores: int | None) -> None:
 
 
 def _build_agent(algo: str, env: str, alpha: float, penalize: str, seed: int, config: str | None,
-                 settings: list[str], risk: str | None = None, risk_param: float | None = None) -> Any:
+                 settings: list[str], risk: str | None = None, risk_param: float | None = None,
+                 randomize: list[str] | None = None) -> Any:
     """The agent to train; building it validates env id, action space, config name, overrides, the
-    risk measure, its parameter (α or ``risk_param``) and penalize before anything is written."""
+    risk measure, its parameter (α or ``risk_param``), penalize and the randomisation before
+    anything is written."""
     from robustdrl.agents.base import agent_class
 
     agent_cls = agent_class(algo)
     return agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, risk=risk,
-                     risk_param=risk_param, **parse_overrides(settings))
+                     risk_param=risk_param, randomize=randomize or None, **parse_overrides(settings))
 
 
 def _use_fast_path(backend: str, algo: str, env: str) -> bool:
@@ -241,7 +246,8 @@ def _train_agent(agent: Any, steps: int, use_jax: bool, folder: Path, progress: 
     checkpoint = folder / CHECKPOINT_FILE if checkpoint_every or (folder / CHECKPOINT_FILE).exists() else None
     result = train_many(agent.algo, agent.env_id, agent.config, seeds=[agent.seed], alphas=[agent.alpha],
                         penalize=agent.penalize, total_timesteps=steps, checkpoint=checkpoint,
-                        checkpoint_every=checkpoint_every or DEFAULT_FAST_CHECKPOINT_EVERY, progress=progress)
+                        checkpoint_every=checkpoint_every or DEFAULT_FAST_CHECKPOINT_EVERY, progress=progress,
+                        randomize=agent.randomization or None)
     trained = result.to_agent(0)
     trained.config_name = agent.config_name
     write_tensorboard(folder, trained.metrics)
@@ -562,7 +568,7 @@ def report(
     typer.echo(f"wrote {folder / 'report.md'} and its figures in {folder}")
 
 
-REPRODUCIBLE = ("cartpole", "acrobot", "hopper", "walker2d", "halfcheetah")
+REPRODUCIBLE = ("cartpole", "acrobot", "hopper", "walker2d", "halfcheetah", "cartpole_measures", "acrobot_measures")
 # Rough single-machine cost of the full experiments on a 2-core CPU (the paper used one CPU core for
 # 3-6 hours per continuous-control run), said up front so nobody starts one by accident.
 FULL_COST = {

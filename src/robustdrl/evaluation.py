@@ -41,7 +41,8 @@ BatchPolicy = Callable[[np.ndarray], np.ndarray]
 # ``risk`` (the measure whose parameter ``alpha`` is) comes last: tables written before it existed
 # keep their column positions, and read as mean − α·std.
 RESULT_COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "episode", "return", "length", "risk"]
-CURVE_KEYS = ["env", "algo", "alpha", "risk", "penalize", "param"]
+# ``randomize``: a domain-randomised agent's training distribution ("" for fixed training physics).
+CURVE_KEYS = ["env", "algo", "alpha", "risk", "penalize", "randomize", "param"]
 POINT_KEYS = [*CURVE_KEYS, "value"]
 
 
@@ -412,11 +413,14 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str | Mapping[st
 
 
 def with_risk_column(table: pd.DataFrame) -> pd.DataFrame:
-    """``table`` with a ``risk`` column: tables written before measures other than mean − α·std
-    existed have none, and their runs are all mean − α·std."""
-    if "risk" in table.columns:
-        return table
-    return table.assign(risk=DEFAULT_RISK)
+    """``table`` with a ``risk`` column (tables written before measures other than mean − α·std
+    existed have none, and their runs are all mean − α·std) and a ``randomize`` column (only
+    sweeps with domain-randomised agents write one; "" for fixed training physics)."""
+    if "risk" not in table.columns:
+        table = table.assign(risk=DEFAULT_RISK)
+    if "randomize" not in table.columns:
+        return table.assign(randomize="")
+    return table.assign(randomize=table["randomize"].fillna("").astype(str))
 
 
 def _require_columns(table: pd.DataFrame, columns: Sequence[str], what: str = "the table") -> None:

@@ -91,7 +91,8 @@ def read_results(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> pd.D
     return pd.concat(tables, ignore_index=True)
 
 
-def _curve_label(algo: object, alpha: float, penalize: object, risk: object = DEFAULT_RISK) -> str:
+def _curve_label(algo: object, alpha: float, penalize: object, risk: object = DEFAULT_RISK,
+                 randomize: object = "") -> str:
     """``qrdqn α=1`` for mean − α·std (``(penalize train)`` where not both), ``qrdqn cvar β=0.25`` else."""
     label = str(algo)
     if isinstance(alpha, float) and not math.isnan(alpha):
@@ -99,6 +100,8 @@ def _curve_label(algo: object, alpha: float, penalize: object, risk: object = DE
         label += f" {risk_label(measure, alpha)}"
         if isinstance(penalize, str) and penalize not in ("both", "") and (alpha > 0 or measure != DEFAULT_RISK):
             label += f" (penalize {penalize})"
+    if isinstance(randomize, str) and randomize:
+        label += f", randomised {randomize}"
     return label
 
 
@@ -151,8 +154,8 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
         panel = summary[(summary["env"] == env) & (summary["param"] == param)]
         star_x = nominal if nominal is not None else nominal_value(str(env), str(param))
         starred = False
-        for (algo, alpha, risk, penalize), curve in panel.groupby(["algo", "alpha", "risk", "penalize"], dropna=False,
-                                                                   sort=True):
+        for (algo, alpha, risk, penalize, randomize), curve in panel.groupby(
+                ["algo", "alpha", "risk", "penalize", "randomize"], dropna=False, sort=True):
             curve = curve.sort_values("value")
             x = curve["value"].to_numpy(np.float64)
             y, low, high = (curve[c].to_numpy(np.float64) for c in ("mean", "ci_low", "ci_high"))
@@ -160,7 +163,7 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
                 scale = np.abs(y).max()
                 scale = scale if scale > 0 else np.nan
                 y, low, high = y / scale, low / scale, high / scale
-            (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, label=_curve_label(algo, alpha, penalize, risk))
+            (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, label=_curve_label(algo, alpha, penalize, risk, randomize))
             ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
             if star_x is not None and x.min() <= star_x <= x.max():
                 ax.plot([star_x], [np.interp(star_x, x, y)], marker="*", markersize=14, color="black",
@@ -209,7 +212,7 @@ def heatmap_figure(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] 
     if table.empty:
         raise InvalidInputError("results have no rows")
     rows = with_risk_column(_with_curve_names(_heatmap_slice(table, x, y, fixed)))
-    keys = ["env", "algo", "alpha", "risk", "penalize"]
+    keys = ["env", "algo", "alpha", "risk", "penalize", "randomize"]
     means = rows.groupby([*keys, y, x], dropna=False, sort=True)["return"].mean().reset_index(name="mean")
     panels = list(means.groupby(keys, dropna=False, sort=True))
     vmin, vmax = float(means["mean"].min()), float(means["mean"].max())
@@ -229,7 +232,7 @@ def heatmap_figure(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] 
         if None not in star:
             ax.plot([star[0]], [star[1]], marker="*", markersize=16, color="white", markeredgecolor="black",
                     linestyle="none", label="training point")
-        ax.set_title(f"{key[0]}: {_curve_label(key[1], key[2], key[4], key[3])}", fontsize="medium")
+        ax.set_title(f"{key[0]}: {_curve_label(key[1], key[2], key[4], key[3], key[5])}", fontsize="medium")
         ax.set_xlabel(x)
         ax.set_ylabel(y)
     fig.colorbar(mesh, ax=axes[:len(panels)].tolist(), label="mean return")

@@ -60,7 +60,8 @@ class Randomization:
 
 
 def _spec_text(name: str, spec: Any) -> str:
-    return f"--randomize {name}={spec}" if isinstance(spec, str) else f"randomize {name}: {show(spec)}"
+    shown = show(name).strip("'\"") if isinstance(name, str) else show(name)
+    return f"--randomize {shown}={show(spec)}" if isinstance(spec, str) else f"randomize {shown}: {show(spec)}"
 
 
 def _number(text: Any, name: str, spec: Any) -> float:
@@ -74,7 +75,7 @@ def _number(text: Any, name: str, spec: Any) -> float:
     return value
 
 
-def _one_parameter(name: str, spec: Any, family: ParamFamily, env_id: str) -> tuple[str, Any]:
+def _one_parameter(name: str, spec: Any, family: ParamFamily | None, env_id: str) -> tuple[str, Any]:
     """``("box", (low, high))`` or ``("choices", values)``, every number checked against the parameter's range."""
     if isinstance(spec, str):
         text = spec.strip()
@@ -93,7 +94,7 @@ def _one_parameter(name: str, spec: Any, family: ParamFamily, env_id: str) -> tu
     else:
         raise InvalidInputError(f"{_spec_text(name, spec)}: expected low:high or v1,v2,... (in a file: "
                                 "[low, high] or {values: [v1, v2, ...]})")
-    checked = [family.validate({name: v}, env_id)[name] for v in numbers]
+    checked = numbers if family is None else [family.validate({name: v}, env_id)[name] for v in numbers]
     if kind == "box":
         low, high = checked
         if not low < high:
@@ -104,10 +105,12 @@ def _one_parameter(name: str, spec: Any, family: ParamFamily, env_id: str) -> tu
     return kind, tuple(checked)
 
 
-def make_randomization(spec: Randomization | Mapping[str, Any] | Sequence[str] | None, family: ParamFamily,
-                       env_id: str) -> Randomization:
+def make_randomization(spec: Randomization | Mapping[str, Any] | Sequence[str] | None, family: ParamFamily | None,
+                       env_id: str = "") -> Randomization:
     """A checked :class:`Randomization` from ``{name: "low:high" | "v1,v2" | [low, high] |
-    {"values": [...]}}``, from the CLI's ``["name=low:high", ...]``, or an existing one (rechecked)."""
+    {"values": [...]}}``, from the CLI's ``["name=low:high", ...]``, or an existing one (rechecked).
+    Names and values are checked against ``family``'s parameters; without a family (an agent
+    loaded without its env, which will not train) only the form is."""
     if spec is None:
         return Randomization()
     if isinstance(spec, Randomization):
@@ -127,8 +130,8 @@ def make_randomization(spec: Randomization | Mapping[str, Any] | Sequence[str] |
         spec = items
     boxes, choices = [], []
     for name, value in spec.items():
-        if not isinstance(name, str):
-            raise InvalidInputError(f"randomize: parameter names must be strings, got {show(name)}")
+        if not isinstance(name, str) or not name or len(name) > 100:
+            raise InvalidInputError(f"randomize: parameter names must be short strings, got {show(name)}")
         kind, data = _one_parameter(name, value, family, env_id)
         if kind == "box":
             boxes.append((name, *data))

@@ -42,7 +42,7 @@ from robustdrl.risk import DEFAULT_RISK, risk_label, risk_measure
 
 REPORT_COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "return"]
 METRICS_COLUMNS = ["step", "episode_return"]
-CURVE_KEYS = ["env", "algo", "alpha", "risk", "penalize", "param"]
+CURVE_KEYS = ["env", "algo", "alpha", "risk", "penalize", "randomize", "param"]
 STAT_NAMES = ("nominal", "worst", "grid_mean")
 CONFIDENCE = 0.95
 N_RESAMPLES = 2000
@@ -158,6 +158,10 @@ def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
     table["penalize"] = table["penalize"].fillna("none").astype(str)
     table["risk"] = table["risk"].fillna(DEFAULT_RISK).astype(str)
     table["algo"] = table["algo"].astype(str)
+    # A domain-randomised agent is reported as an algorithm of its own (an α-free baseline, like
+    # PPO and SAC), named after its training distribution.
+    randomised = table["randomize"] != ""
+    table.loc[randomised, "algo"] = table.loc[randomised, "algo"] + " + DR " + table.loc[randomised, "randomize"]
     return table.drop(columns=["source"])
 
 

@@ -147,7 +147,13 @@ def resolve_env(env: str | gym.Env, env_params: dict[str, Any] | None = None) ->
 
 
 class Agent:
-    """The SB3-shaped face shared by all agents. Subclasses set the class attributes and hooks."""
+    """The SB3-shaped face shared by all agents. Subclasses set the class attributes and hooks.
+
+    Every agent also takes, beside its own arguments (see each class): ``env_params`` (training
+    physics, e.g. ``{"pole_length": 1.5}``), ``randomize`` (domain randomisation, physics drawn per
+    episode: ``{"pole_length": "0.5:2.0"}``, :mod:`robustdrl.randomize`), ``risk`` and
+    ``risk_param`` (:mod:`robustdrl.risk`), and overrides of any config field as keywords.
+    """
 
     algo: ClassVar[str]
     config_class: ClassVar[type]
@@ -213,10 +219,10 @@ class Agent:
             from robustdrl.envs import param_family
 
             family = param_family(self.env_id)
-        if family is None:
+        if family is None and self.env is not None:
             raise InvalidInputError("randomize needs an env with perturbable physics (an env id, or an env "
                                     "from robustdrl.make_env)")
-        return make_randomization(randomize, family, self.env_id or family.name)
+        return make_randomization(randomize, family, self.env_id or (family.name if family else ""))
 
     @classmethod
     def valid_penalize(cls, penalize: Any) -> str:

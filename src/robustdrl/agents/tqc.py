@@ -586,7 +586,7 @@ class TQC(SoftActorCriticAgent):
       seed: seeds the network initialisation, the actor's sampling, replay sampling and env resets.
       config: a name in :data:`CONFIGS`, a :class:`TQCConfig`, or None (``continuous-paper`` for the
         paper's Hopper, Walker2d and HalfCheetah, otherwise ``tqc-default``).
-      **kwargs: overrides of any :class:`TQCConfig` field, e.g. ``n_critics=5``.
+      **overrides: overrides of any :class:`TQCConfig` field, e.g. ``n_critics=5``.
     """
 
     algo = "tqc"

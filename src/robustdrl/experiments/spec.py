@@ -72,7 +72,7 @@ from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, check_risk_param
 TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers",
             "checkpoint_every")
 DEFAULT_CHECKPOINT_EVERY = 10_000
-ALGO_KEYS = ("algo", "config", "label", "risk", "alpha", "penalize", "steps", "seeds", "overrides")
+ALGO_KEYS = ("algo", "config", "label", "risk", "alpha", "penalize", "steps", "seeds", "overrides", "randomize")
 EVALUATION_KEYS = ("param", "values", "episodes", "seed", "set", "set_points", "search")
 SEARCH_KEYS = ("budget", "episodes_per_candidate", "fresh_episodes")
 QUICK_KEYS = ("seeds", "steps", "alpha", "penalize", "values", "episodes")
@@ -122,6 +122,7 @@ class AlgoSpec:
     overrides: dict[str, Any] = field(default_factory=dict)
     uses_risk: bool = True
     risk: str = DEFAULT_RISK  # the risk measure; ``alphas`` are its parameters
+    randomize: dict[str, Any] | None = None  # domain randomisation of the training physics
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,7 @@ class Cell:
     overrides: dict[str, Any]
     evaluation: EvaluationSpec
     risk: str = DEFAULT_RISK  # the risk measure; ``alpha`` is its parameter
+    randomize: dict[str, Any] | None = None  # {name: [low, high] | "low:high" | {values: [...]}}
 
     @property
     def cell_id(self) -> str:
@@ -200,8 +202,10 @@ class Experiment:
 
 
 def _without_default_risk(data: dict[str, Any]) -> dict[str, Any]:
-    """The normal form of mean − α·std entries and cells has no ``risk`` key (as before measures)."""
-    return {k: v for k, v in data.items() if not (k == "risk" and v == DEFAULT_RISK)}
+    """The normal form of mean − α·std entries and cells has no ``risk`` key, and of entries and
+    cells without domain randomisation no ``randomize`` key (as before either existed)."""
+    return {k: v for k, v in data.items()
+            if not ((k == "risk" and v == DEFAULT_RISK) or (k == "randomize" and v is None))}
 
 
 def _entry_cells(env: str, spec: AlgoSpec, evaluation: EvaluationSpec) -> list[Cell]:
@@ -209,7 +213,7 @@ def _entry_cells(env: str, spec: AlgoSpec, evaluation: EvaluationSpec) -> list[C
 
     config = spec.config or agent_class(spec.algo).default_config_name(env)
     return [Cell(env, spec.algo, config, spec.label or config, alpha, penalize, seed, spec.steps,
-                 dict(spec.overrides), evaluation, spec.risk)
+                 dict(spec.overrides), evaluation, spec.risk, spec.randomize)
             for penalize in spec.penalize for alpha in spec.alphas for seed in spec.seeds]
 
 
@@ -571,7 +575,12 @@ def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], s
         check.fail(f"{key}.overrides", "values must be plain numbers, strings, booleans, lists or null")
     if "risk" in overrides:
         check.fail(f"{key}.overrides.risk", "name the measure with the entry's risk: key (its cell ids say it)")
-    return AlgoSpec(algo, config, label, alphas, penalize, entry_steps, entry_seeds, dict(overrides), uses_risk, risk)
+    randomize = entry.get("randomize")
+    if randomize is not None and (not isinstance(randomize, dict) or not randomize):
+        check.fail(f"{key}.randomize", "must be a mapping of parameter names to low:high (or [low, high]) or "
+                   "{values: [...]}, e.g. {pole_length: 0.5:2.0}")
+    return AlgoSpec(algo, config, label, alphas, penalize, entry_steps, entry_seeds, dict(overrides), uses_risk, risk,
+                    randomize)
 
 
 def _read_risk(check: _Checker, entry: dict[str, Any], key: str, uses_risk: bool) -> str:
@@ -619,6 +628,13 @@ def _check_agent(check: _Checker, spec: AlgoSpec, key: str, env_id: str, env: An
         replace_config(cls.named_configs[config], spec.overrides)
     except (InvalidInputError, TypeError, ValueError) as exc:
         check.fail(f"{key}.overrides", f"{exc}")
+    if spec.randomize is not None:
+        from robustdrl.randomize import make_randomization
+
+        try:
+            make_randomization(spec.randomize, env.family, env_id)
+        except InvalidInputError as exc:
+            check.fail(f"{key}.randomize", str(exc))
     for penalize in spec.penalize:
         try:
             cls(env_id, alpha=max(spec.alphas), penalize=penalize, seed=spec.seeds[0], config=config,

@@ -99,7 +99,8 @@ def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[
     for cell in cells:
         if uses_fast_path(cell):
             key = (cell.env, cell.algo, cell.config, cell.label, cell.steps,
-                   json.dumps(cell.overrides, sort_keys=True), cell.risk, cell.alpha, cell.penalize)
+                   json.dumps(cell.overrides, sort_keys=True), cell.risk, cell.alpha, cell.penalize,
+                   json.dumps(cell.randomize, sort_keys=True))
             if key not in groups:
                 groups[key] = {"kind": "fast", "cells": [], "checkpoint_every": checkpoint_every}
                 units.append(groups[key])
@@ -266,18 +267,23 @@ def rebuild_results(experiment: Experiment, out: Path) -> int:
 
     from robustdrl import runs
     from robustdrl.evaluation import RESULT_COLUMNS, with_risk_column
+    from robustdrl.randomize import make_randomization
 
+    # Sweeps with domain-randomised cells add the training distribution ("" for fixed physics).
+    randomised = any(c.randomize for c in experiment.cells())
+    columns = [*RESULT_COLUMNS, *(["randomize"] if randomised else []), "cell_id"]
     frames = []
     for cell in experiment.cells():
         folder = out / "cells" / cell.cell_id
         if is_complete(folder):
             table = with_risk_column(read_cell_rows(folder))
+            table["randomize"] = make_randomization(cell.randomize, None).describe() if cell.randomize else ""
             table["cell_id"] = cell.cell_id
-            frames.append(table[[*RESULT_COLUMNS, "cell_id"]])
+            frames.append(table[columns])
     if frames:
         table = pd.concat(frames, ignore_index=True)
     else:
-        table = pd.DataFrame({c: pd.Series(dtype=object) for c in [*RESULT_COLUMNS, "cell_id"]})
+        table = pd.DataFrame({c: pd.Series(dtype=object) for c in columns})
     runs.atomic_write_text(out / RESULTS_CSV, table.to_csv(index=False))
     buffer = io.BytesIO()
     table.to_parquet(buffer, index=False)

@@ -144,7 +144,7 @@ def _cell_agent(cell: dict[str, Any], checkpoint: Path):
 
     cls = agent_class(cell["algo"])
     agent = cls(cell["env"], alpha=cell["alpha"], penalize=cell["penalize"], seed=cell["seed"],
-                config=cell["config"], risk=cell.get("risk"), **cell["overrides"])
+                config=cell["config"], risk=cell.get("risk"), randomize=cell.get("randomize"), **cell["overrides"])
     if not checkpoint.exists():
         return agent
     _, meta = read_checkpoint(checkpoint)
@@ -192,7 +192,8 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
             partial.mkdir(exist_ok=True)
             result = train_many(first["algo"], first["env"], first["config"],
                                 agents=[{"seed": c["seed"], "alpha": c["alpha"], "penalize": c["penalize"]} for c in cells],
-                                total_timesteps=first["steps"], risk=first.get("risk"), checkpoint=partial / CHECKPOINT_FILE,
+                                total_timesteps=first["steps"], risk=first.get("risk"), randomize=first.get("randomize"),
+                                checkpoint=partial / CHECKPOINT_FILE,
                                 checkpoint_every=unit.get("checkpoint_every") or DEFAULT_CHECKPOINT_EVERY,
                                 **first["overrides"])
             ev = first["evaluation"]

@@ -104,11 +104,11 @@ def test_cells_units_and_ids(tiny_file):
     assert experiment.evaluation.values == (0.8, 1.6) and experiment.evaluation.episodes == 2
 
 
-def test_shipped_experiments_are_packaged_copies_of_the_repo_files():
+def test_the_repo_experiment_files_are_the_packaged_ones():
     names = shipped_experiments()
-    assert names == ["acrobot", "cartpole", "halfcheetah", "hopper", "walker2d"]
-    for name in names:
-        assert find_experiment(name).read_bytes() == (REPO / "experiments" / f"{name}.yaml").read_bytes(), name
+    assert names == ["acrobot", "acrobot_measures", "cartpole", "cartpole_measures", "halfcheetah", "hopper", "walker2d"]
+    for name in names:  # experiments/NAME.yaml links to the one packaged file
+        assert (REPO / "experiments" / f"{name}.yaml").resolve() == find_experiment(name).resolve(), name
 
 
 def test_shipped_cartpole_full_and_quick():

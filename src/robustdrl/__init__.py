@@ -5,6 +5,8 @@ policy keeps its return when the physics change. CVaR, Wang, power and CPW disto
 alternatives (``risk="cvar", risk_param=0.25``; :mod:`robustdrl.risk`).
 """
 
+
+from robustdrl import evaluation, pretrained  # noqa: F401  (they register into robustdrl.registry)
 from robustdrl.agents import ALGOS, PPO, QRDQN, SAC, TQC, PPOConfig, QRDQNConfig, SACConfig, TQCConfig
 from robustdrl.envs import make_env
 from robustdrl.errors import InvalidInputError, RunFolderError

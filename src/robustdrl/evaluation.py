@@ -31,7 +31,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from robustdrl import signals
+from robustdrl import registry, signals
 from robustdrl.configs import check_seed, finite_float, show
 from robustdrl.errors import InvalidInputError
 from robustdrl.risk import DEFAULT_RISK
@@ -516,6 +516,9 @@ def summarize_curves(table: pd.DataFrame) -> pd.DataFrame:
             **{f"best_{c}": float(best[c]) for c in coords},
         })
     return pd.DataFrame(rows)
+
+
+registry.register_evaluator(evaluate_policy)  # Agent.evaluate
 
 
 __all__ = [

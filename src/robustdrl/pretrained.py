@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from robustdrl import runs
+from robustdrl import registry, runs
 from robustdrl.errors import RunFolderError
 
 PREFIX = "pretrained:"
@@ -209,6 +209,9 @@ def robustness_table(name: str):
     from robustdrl.evaluation import with_risk_column
 
     return with_risk_column(rows.reset_index(drop=True))
+
+
+registry.register_loader(PREFIX, load_pretrained)  # Agent.load("pretrained:NAME")
 
 
 __all__ = ["PREFIX", "export_policy", "list_pretrained", "load_pretrained", "pretrained_info", "robustness_table"]

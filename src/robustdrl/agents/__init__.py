@@ -5,7 +5,9 @@ from robustdrl.agents.ppo import PPO, PPOConfig
 from robustdrl.agents.qrdqn import QRDQN, QRDQNConfig
 from robustdrl.agents.sac import SAC, SACConfig
 from robustdrl.agents.tqc import TQC, TQCConfig
+from robustdrl.registry import ALGOS, register_algo
 
-ALGOS: dict[str, type[Agent]] = {"qrdqn": QRDQN, "tqc": TQC, "sac": SAC, "ppo": PPO}
+for _name, _cls in (("qrdqn", QRDQN), ("tqc", TQC), ("sac", SAC), ("ppo", PPO)):
+    register_algo(_name, _cls)
 
 __all__ = ["ALGOS", "PPO", "PPOConfig", "QRDQN", "SAC", "TQC", "Agent", "OffPolicyAgent", "QRDQNConfig", "SACConfig", "TQCConfig"]

@@ -17,7 +17,7 @@ import gymnasium as gym
 import jax
 import numpy as np
 
-from robustdrl import runs, signals
+from robustdrl import registry, runs, signals
 from robustdrl.checkpoint import CHECKPOINT_FILE, CheckpointError
 from robustdrl.configs import (
     build_config,
@@ -313,10 +313,9 @@ class Agent:
     def load(cls, path: str | Path, env: str | gym.Env | None = None) -> Agent:
         """Rebuild an agent from a run folder, or from a shipped model named ``pretrained:NAME``
         (see :mod:`robustdrl.pretrained`). Without ``env`` the agent can predict but not learn."""
-        from robustdrl.pretrained import PREFIX, load_pretrained
-
-        if str(path).startswith(PREFIX):
-            return load_pretrained(str(path), env=env)
+        loader = registry.loader_for(path)  # pretrained:NAME (robustdrl.pretrained registers it)
+        if loader is not None:
+            return loader(str(path), env=env)
         info = runs.read_run_config(path)
         agent = cls.from_description(info, env=env, source=str(Path(path) / runs.CONFIG_FILE))
         agent.state = runs.load_pytree(Path(path) / runs.MODEL_FILE, agent.state)
@@ -469,12 +468,11 @@ class Agent:
 
     def evaluate(self, episodes: int = 20, seed: int = 0, env_id: str | None = None) -> dict[str, Any]:
         """Mean and std of the evaluation policy's return over ``episodes`` episodes at nominal physics."""
-        from robustdrl.evaluation import evaluate_policy
-
         env_id = env_id or self.env_id
         if env_id is None:
             raise InvalidInputError("evaluate needs an env id: this agent was built from an unregistered env instance")
-        return evaluate_policy(self, env_id, episodes=episodes, seed=seed, env_params=self.env_params)
+        # robustdrl.evaluation.evaluate_policy, through the registry (evaluation builds on the agents)
+        return registry.evaluator()(self, env_id, episodes=episodes, seed=seed, env_params=self.env_params)
 
 
 # The run's own fields of a description (the config's fields are checked by its class).
@@ -516,12 +514,8 @@ def resolve_risk_param(risk: str, alpha: Any, risk_param: Any) -> float:
 
 
 def agent_class(algo: str) -> type[Agent]:
-    from robustdrl.agents import ALGOS
-
-    try:
-        return ALGOS[algo]
-    except KeyError:
-        raise InvalidInputError(f"unknown algo {algo!r}; allowed: {', '.join(sorted(ALGOS))}") from None
+    """The agent class of ``--algo`` name ``algo`` (:data:`robustdrl.ALGOS`)."""
+    return registry.agent_class(algo)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -95,7 +95,7 @@ def run_ours(name: str, seed: int, total: int, warmup: int, segments: int) -> di
     import jax.numpy as jnp
 
     from robustdrl import TQC
-    from robustdrl.agents import tqc
+    from robustdrl.agents import soft_actor_critic as sac_core
     from robustdrl.replay import replay_add, replay_init, transitions_from_numpy
 
     s = settings(name)
@@ -106,7 +106,7 @@ def run_ours(name: str, seed: int, total: int, warmup: int, segments: int) -> di
 
     # Update alone, on a filled buffer: the compiled train phase of one update.
     config, head = model.config, model.head
-    phase = jax.jit(tqc.partial_kw(tqc.train_phase, n_updates=1, config=config, head=head, action_dim=3))
+    phase = jax.jit(sac_core.partial_kw(sac_core.train_phase, n_updates=1, config=config, head=head, action_dim=3))
     buffer = replay_add(replay_init(10_000, (11,), (3,), jnp.float32), transitions_from_numpy(
         *(np.asarray(x)[:1000] for x in model._buffer.data)))
     compiled = phase.lower(model.state, buffer, np.float32(1.0)).compile()

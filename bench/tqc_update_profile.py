@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from robustdrl.agents import soft_actor_critic as sac_core
 from robustdrl.agents import tqc
 from robustdrl.replay import Transition
 from robustdrl.risk import quantile_fractions
@@ -50,7 +51,7 @@ def main() -> None:
     args = parser.parse_args()
     config = tqc.CONFIGS[args.config]
     head = tqc.tqc_head(config)
-    state = tqc.init(jax.random.PRNGKey(0), OBS_DIM, ACTION_DIM, config, head, alpha=1.0)
+    state = sac_core.init(jax.random.PRNGKey(0), OBS_DIM, ACTION_DIM, config, head, alpha=1.0)
     keys = jax.random.split(jax.random.PRNGKey(1), 4)
     b = config.batch_size
     batch = Transition(
@@ -59,30 +60,30 @@ def main() -> None:
         terminated=jnp.zeros(b, bool), truncated=jnp.zeros(b, bool))
     lr = jnp.float32(config.learning_rate)
     kw = dict(config=config, head=head)
-    targets = tqc.critic_targets(state, batch, keys[0], action_dim=ACTION_DIM, **kw)
-    critic_grad = jax.grad(lambda p: tqc.critic_loss_fn(p, batch, targets, **kw)[0])
+    targets = sac_core.critic_targets(state, batch, keys[0], action_dim=ACTION_DIM, **kw)
+    critic_grad = jax.grad(lambda p: sac_core.critic_loss_fn(p, batch, targets, **kw)[0])
     grads = critic_grad(state.critic_params)
     temperature = jnp.exp(state.log_temperature)
-    actor_grad = jax.grad(lambda p: tqc.actor_loss_fn(p, state.critic_params, batch.obs, keys[1], temperature,
+    actor_grad = jax.grad(lambda p: sac_core.actor_loss_fn(p, state.critic_params, batch.obs, keys[1], temperature,
                                                       state.alpha, action_dim=ACTION_DIM, **kw)[0])
     a_grads = actor_grad(state.actor_params)
-    q = tqc.make_critic(config, head).apply(state.critic_params, batch.obs, batch.action)
+    q = sac_core.make_critic(config, head).apply(state.critic_params, batch.obs, batch.action)
     taus = jnp.tile(quantile_fractions(head.n_quantiles), config.n_critics)
     flat_q = q.reshape(b, -1)
 
     parts = [
-        ("whole update", lambda s, bt: tqc.update(s, bt, lr, action_dim=ACTION_DIM, **kw)[0], (state, batch)),
-        ("target atoms", lambda s, bt: tqc.critic_targets(s, bt, keys[0], action_dim=ACTION_DIM, **kw), (state, batch)),
-        ("critic loss + grad", lambda p, y: jax.value_and_grad(lambda p: tqc.critic_loss_fn(p, batch, y, **kw)[0])(p),
+        ("whole update", lambda s, bt: sac_core.update(s, bt, lr, action_dim=ACTION_DIM, **kw)[0], (state, batch)),
+        ("target atoms", lambda s, bt: sac_core.critic_targets(s, bt, keys[0], action_dim=ACTION_DIM, **kw), (state, batch)),
+        ("critic loss + grad", lambda p, y: jax.value_and_grad(lambda p: sac_core.critic_loss_fn(p, batch, y, **kw)[0])(p),
          (state.critic_params, targets)),
         ("  of which quantile-loss grad", lambda x, y: jax.grad(
             lambda x: tqc.pairwise_quantile_huber(x, y, taus, head.kappa))(x), (flat_q, targets)),
-        ("critic Adam", lambda g, o, p: tqc.apply_adam(config, g, o, p, lr), (grads, state.critic_opt_state,
+        ("critic Adam", lambda g, o, p: sac_core.apply_adam(config, g, o, p, lr), (grads, state.critic_opt_state,
                                                                               state.critic_params)),
-        ("actor loss + grad", lambda p, c: jax.value_and_grad(lambda p: tqc.actor_loss_fn(
+        ("actor loss + grad", lambda p, c: jax.value_and_grad(lambda p: sac_core.actor_loss_fn(
             p, c, batch.obs, keys[1], temperature, state.alpha, action_dim=ACTION_DIM, **kw)[0])(p),
          (state.actor_params, state.critic_params)),
-        ("actor Adam", lambda g, o, p: tqc.apply_adam(config, g, o, p, lr), (a_grads, state.actor_opt_state,
+        ("actor Adam", lambda g, o, p: sac_core.apply_adam(config, g, o, p, lr), (a_grads, state.actor_opt_state,
                                                                              state.actor_params)),
         ("Polyak target step", lambda c, t: optax.incremental_update(c, t, config.tau),
          (state.critic_params, state.target_critic_params)),

@@ -47,13 +47,34 @@ def _cell(row: pd.Series, column: str) -> str:
     return f"{row[f'{column}_iqm']:.1f}{ci}"
 
 
+ALGO_NAMES = {"qrdqn": "QR-DQN", "tqc": "TQC", "sac": "SAC", "ppo": "PPO"}
+
+
+def agent_name(row: pd.Series) -> str:
+    """``QR-DQN α = 3``, ``QR-DQN CVaR β = 0.25``, ``QR-DQN + DR pole_length 0.5–2``, ``PPO``."""
+    from robustdrl.risk import DEFAULT_RISK, risk_label
+
+    algo, _, randomised = str(row["algo"]).partition(" + DR ")
+    name = ALGO_NAMES.get(algo, algo)
+    if randomised:
+        return f"{name} + DR {randomised.replace('=', ' ').replace(':', '–')}"
+    if row["penalize"] == "none":
+        return name
+    risk = row.get("risk", DEFAULT_RISK)
+    if risk == DEFAULT_RISK:
+        measure = f"α = {row['alpha']:g}"
+    else:
+        measure = risk_label(risk, row["alpha"]).replace("=", " = ").replace("cvar", "CVaR").replace("wang", "Wang")
+    mode = "" if row["penalize"] == "both" else f", penalty at {row['penalize']} only"
+    return f"{name} {measure}{mode}"
+
+
 def summary_table(summary: pd.DataFrame) -> str:
     """The results pages' table: nominal, worst-case and grid-mean return per agent (IQM [95% CI])."""
     lines = ["| agent | seeds | nominal return | worst case over the grid | mean over the grid |",
              "| --- | ---: | --- | --- | --- |"]
     for _, row in summary.iterrows():
-        agent = row["algo"].upper() if row["penalize"] == "none" else f"{row['algo'].upper()} α = {row['alpha']:g}"
-        lines.append(f"| {agent} | {row['seeds']} | {_cell(row, 'nominal')} | {_cell(row, 'worst')} | "
+        lines.append(f"| {agent_name(row)} | {row['seeds']} | {_cell(row, 'nominal')} | {_cell(row, 'worst')} | "
                      f"{_cell(row, 'grid_mean')} |")
     return "\n".join(lines)
 

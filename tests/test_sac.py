@@ -6,14 +6,15 @@ import numpy as np
 import pytest
 
 from robustdrl import ALGOS, SAC, InvalidInputError, SACConfig
-from robustdrl.agents import sac, tqc
+from robustdrl.agents import sac
+from robustdrl.agents import soft_actor_critic as sac_core
 from robustdrl.replay import Transition
 
 TINY = SACConfig(batch_size=8, actor_hidden=(8,), critic_hidden=(8,), learning_starts=50)
 HEAD = sac.sac_head()
-INIT = jax.jit(tqc.init, static_argnums=(1, 2, 3, 4))
-TARGETS = jax.jit(tqc.critic_targets, static_argnames=("config", "head", "action_dim"))
-UPDATE = jax.jit(tqc.update, static_argnames=("config", "head", "action_dim"))
+INIT = jax.jit(sac_core.init, static_argnums=(1, 2, 3, 4))
+TARGETS = jax.jit(sac_core.critic_targets, static_argnames=("config", "head", "action_dim"))
+UPDATE = jax.jit(sac_core.update, static_argnames=("config", "head", "action_dim"))
 
 
 def batch_of(key, n=8, all_terminal=False):
@@ -25,11 +26,11 @@ def batch_of(key, n=8, all_terminal=False):
 
 def test_twin_critics_min_target_and_mse_loss():
     state = INIT(jax.random.PRNGKey(0), 3, 1, TINY, HEAD)
-    assert tqc.make_critic(TINY, HEAD).apply(state.critic_params, jnp.zeros((4, 3)), jnp.zeros((4, 1))).shape == (4, 2, 1)
+    assert sac_core.make_critic(TINY, HEAD).apply(state.critic_params, jnp.zeros((4, 3)), jnp.zeros((4, 1))).shape == (4, 2, 1)
     batch, key = batch_of(jax.random.PRNGKey(1)), jax.random.PRNGKey(2)
     y = np.asarray(TARGETS(state, batch, key, config=TINY, head=HEAD, action_dim=1))
-    a2, logp2 = tqc.sample_action(state.actor_params, batch.next_obs, key, config=TINY, action_dim=1)
-    q2 = np.asarray(tqc.make_critic(TINY, HEAD).apply(state.target_critic_params, batch.next_obs, a2))[..., 0]
+    a2, logp2 = sac_core.sample_action(state.actor_params, batch.next_obs, key, config=TINY, action_dim=1)
+    q2 = np.asarray(sac_core.make_critic(TINY, HEAD).apply(state.target_critic_params, batch.next_obs, a2))[..., 0]
     expected = np.asarray(batch.reward) + 0.99 * (q2.min(1) - np.asarray(logp2))  # η = 1 initially
     expected[0] = float(batch.reward[0])  # terminated; the truncated rows bootstrap
     np.testing.assert_allclose(y[:, 0], expected, rtol=1e-5, atol=1e-5)

@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 
 from robustdrl import ALGOS, TQC, InvalidInputError, TQCConfig
+from robustdrl.agents import soft_actor_critic as sac_core
 from robustdrl.agents import tqc
 from robustdrl.losses import quantile_huber_loss
 from robustdrl.replay import Transition
 from robustdrl.risk import quantile_fractions
 
-UPDATE = jax.jit(tqc.update, static_argnames=("config", "head", "action_dim"))
-INIT = jax.jit(tqc.init, static_argnums=(1, 2, 3, 4))
-TARGETS = jax.jit(tqc.critic_targets, static_argnames=("config", "head", "action_dim"))
+UPDATE = jax.jit(sac_core.update, static_argnames=("config", "head", "action_dim"))
+INIT = jax.jit(sac_core.init, static_argnums=(1, 2, 3, 4))
+TARGETS = jax.jit(sac_core.critic_targets, static_argnames=("config", "head", "action_dim"))
 
 TINY = TQCConfig(batch_size=8, n_critics=2, n_quantiles=5, drop_per_critic=1, actor_hidden=(8,),
                  critic_hidden=(8,), learning_starts=50)
@@ -53,8 +54,8 @@ def test_target_is_the_truncated_soft_bellman_backup():
     key = jax.random.PRNGKey(2)
     y = np.asarray(TARGETS(state, batch, key, config=config, head=head, action_dim=2))
     assert y.shape == (8, 2 * (5 - 1))
-    a2, logp2 = tqc.sample_action(state.actor_params, batch.next_obs, key, config=config, action_dim=2)
-    z = tqc.make_critic(config, head).apply(state.target_critic_params, batch.next_obs, a2)
+    a2, logp2 = sac_core.sample_action(state.actor_params, batch.next_obs, key, config=config, action_dim=2)
+    z = sac_core.make_critic(config, head).apply(state.target_critic_params, batch.next_obs, a2)
     z = np.sort(np.asarray(z).reshape(8, -1), 1)[:, :8]
     eta = float(jnp.exp(state.log_temperature))
     expected = np.asarray(batch.reward)[:, None] + 0.99 * (z - eta * np.asarray(logp2)[:, None])
@@ -81,7 +82,7 @@ def constructed_critic_params(n_critics: int, n_quantiles: int, spread: float):
     config = TQCConfig(n_critics=n_critics, n_quantiles=n_quantiles, drop_per_critic=0, critic_hidden=(1,),
                        actor_hidden=(8,), batch_size=8)
     head = tqc.tqc_head(config)
-    params = tqc.make_critic(config, head).init(jax.random.PRNGKey(0), jnp.zeros((1, 2)), jnp.zeros((1, 1)))
+    params = sac_core.make_critic(config, head).init(jax.random.PRNGKey(0), jnp.zeros((1, 2)), jnp.zeros((1, 1)))
     z = np.linspace(-1, 1, n_quantiles)
     z = (z - z.mean()) / z.std()
     slope = 1.0 + spread * z  # θ_m = slope_m · (a + 10) + (spread·z_m − 10·slope_m)
@@ -100,22 +101,22 @@ def constructed_critic_params(n_critics: int, n_quantiles: int, spread: float):
 @pytest.mark.parametrize("alpha, direction", [(0.0, +1), (2.0, -1)])
 def test_actor_moves_to_higher_mean_or_lower_spread(alpha, direction):
     config, head, critic_params = constructed_critic_params(2, 9, spread=1.0)
-    q = tqc.make_critic(config, head).apply(critic_params, jnp.zeros((2, 2)), jnp.array([[-0.5], [0.5]]))
+    q = sac_core.make_critic(config, head).apply(critic_params, jnp.zeros((2, 2)), jnp.array([[-0.5], [0.5]]))
     np.testing.assert_allclose(q.mean(-1), [[-0.5, -0.5], [0.5, 0.5]], atol=1e-5)
     np.testing.assert_allclose(q.std(-1), [[0.5, 0.5], [1.5, 1.5]], atol=1e-5)
     # ξ_α = a − α (a + 1): dξ/da = 1 − α, so α = 0 pushes a up, α = 2 pushes it down.
-    actor = tqc.make_actor(config, 1)
+    actor = sac_core.make_actor(config, 1)
     actor_params = actor.init(jax.random.PRNGKey(1), jnp.zeros((1, 2)))
     obs = jax.random.normal(jax.random.PRNGKey(2), (64, 2))
-    grad_fn = jax.jit(jax.grad(lambda p, k: tqc.actor_loss_fn(p, critic_params, obs, k, jnp.float32(0.0),
+    grad_fn = jax.jit(jax.grad(lambda p, k: sac_core.actor_loss_fn(p, critic_params, obs, k, jnp.float32(0.0),
                                                                  jnp.float32(alpha), config=config, head=head,
                                                                  action_dim=1)[0]))
-    before = float(tqc.deterministic_action(actor_params, obs, config=config, action_dim=1).mean())
+    before = float(sac_core.deterministic_action(actor_params, obs, config=config, action_dim=1).mean())
     params = actor_params
     for i in range(20):
         grads = grad_fn(params, jax.random.PRNGKey(10 + i))
         params = jax.tree.map(lambda p, g: p - 0.05 * g, params, grads)
-    after = float(tqc.deterministic_action(params, obs, config=config, action_dim=1).mean())
+    after = float(sac_core.deterministic_action(params, obs, config=config, action_dim=1).mean())
     assert direction * (after - before) > 0.05
 
 
@@ -127,7 +128,7 @@ def test_actor_value_uses_all_atoms_and_alpha_zero_is_the_mean():
     np.testing.assert_allclose(penalised, (q.mean(-1) - q.std(-1)).mean(-1), rtol=1e-6)
 
 
-class PlainTQCHead(tqc.CriticHead):
+class PlainTQCHead(tqc.TQCHead):
     """Plain TQC's actor value, written without any risk machinery."""
 
     def actor_value(self, q, alpha):
@@ -137,7 +138,7 @@ class PlainTQCHead(tqc.CriticHead):
 def test_alpha_zero_update_is_plain_tqc():
     config = TINY
     head, plain = tqc.tqc_head(config), PlainTQCHead(**{f: getattr(tqc.tqc_head(config), f)
-                                                        for f in ("n_quantiles", "n_keep", "kappa", "kind")})
+                                                        for f in ("n_quantiles", "n_keep", "kappa")})
     state = INIT(jax.random.PRNGKey(0), 3, 2, config, head, alpha=0.0)
     batch = random_batch(jax.random.PRNGKey(1))
     ours, m1 = UPDATE(state, batch, jnp.float32(1e-3), config=config, head=head, action_dim=2)
@@ -168,7 +169,7 @@ def test_temperature_moves_toward_the_entropy_target(log_std_bias, sign):
                           action_dim=2)
     assert sign * (float(metrics["entropy"]) - (-2.0)) < 0
     assert sign * (float(new.log_temperature) - float(state.log_temperature)) > 0
-    grad = jax.grad(tqc.temperature_loss_fn)(jnp.float32(0.3), -jnp.ones(4) * 5.0, -2.0)  # entropy 5 > 2
+    grad = jax.grad(sac_core.temperature_loss_fn)(jnp.float32(0.3), -jnp.ones(4) * 5.0, -2.0)  # entropy 5 > 2
     assert float(grad) > 0  # gradient descent lowers η
 
 
@@ -181,7 +182,7 @@ def test_targets_are_polyak_averaged_and_train_phase_runs_updates():
                                    jax.tree.leaves(state.target_critic_params), strict=True):
         np.testing.assert_allclose(target, 0.005 * online + 0.995 * old, rtol=1e-6, atol=1e-7)
     assert set(metrics) >= {"loss", "actor_loss", "temperature", "entropy"}
-    assert np.isclose(float(tqc.learning_rate(TQCConfig(lr_schedule="linear", learning_rate=1.0), 0.25)), 0.25)
+    assert np.isclose(float(sac_core.learning_rate(TQCConfig(lr_schedule="linear", learning_rate=1.0), 0.25)), 0.25)
 
 
 def test_named_configs():

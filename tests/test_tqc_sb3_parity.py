@@ -1,9 +1,9 @@
 """Our TQC update against sb3-contrib's, step for step, on the same weights, batches and noise.
 
-The strongest check we have that ``tqc.update`` is TQC as the reference implementation runs it:
-the weights of a small TQC are copied into sb3-contrib's policy, both get the same replay batches,
-and the Gaussian noise of sb3-contrib's two policy samples per step (actor, then target) is
-replaced by the noise our update draws from its keys. After each of three gradient steps the
+The strongest check we have that ``soft_actor_critic.update`` with TQC's head is TQC as the
+reference implementation runs it: the weights of a small TQC are copied into sb3-contrib's policy,
+both get the same replay batches, and the Gaussian noise of sb3-contrib's two policy samples per
+step (actor, then target) is replaced by the noise our update draws from its keys. After each of three gradient steps the
 critic, actor and entropy losses and every parameter (actor, critics, target critics, log η) must
 agree. Needs torch and sb3-contrib (not dependencies of robustdrl): skipped without them.
 """
@@ -18,6 +18,7 @@ import pytest
 torch = pytest.importorskip("torch")
 sb3_contrib = pytest.importorskip("sb3_contrib")
 
+from robustdrl.agents import soft_actor_critic as sac_core  # noqa: E402
 from robustdrl.agents import tqc  # noqa: E402
 from robustdrl.replay import Transition  # noqa: E402
 
@@ -76,7 +77,7 @@ def test_three_updates_match_sb3_contrib(n_critics, monkeypatch):
     config = tqc.TQCConfig(actor_hidden=(16, 16), critic_hidden=(16, 16), n_critics=n_critics, n_quantiles=5,
                            drop_per_critic=1, batch_size=BATCH, learning_rate=1e-2)
     head = tqc.tqc_head(config)
-    state = tqc.init(jax.random.PRNGKey(3), OBS_DIM, ACTION_DIM, config, head)
+    state = sac_core.init(jax.random.PRNGKey(3), OBS_DIM, ACTION_DIM, config, head)
 
     model = sb3_contrib.TQC(
         "MlpPolicy", "Pendulum-v1", learning_rate=config.learning_rate, batch_size=BATCH, tau=config.tau,
@@ -105,7 +106,7 @@ def test_three_updates_match_sb3_contrib(n_critics, monkeypatch):
             rewards=torch.tensor(b.reward)[:, None], discounts=None)
 
     monkeypatch.setattr(model.replay_buffer, "sample", sample)
-    update = jax.jit(lambda s, b: tqc.update(s, b, jnp.float32(config.learning_rate), config=config, head=head,
+    update = jax.jit(lambda s, b: sac_core.update(s, b, jnp.float32(config.learning_rate), config=config, head=head,
                                              action_dim=ACTION_DIM))
     rng = np.random.default_rng(0)
     for step in range(3):

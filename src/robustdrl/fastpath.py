@@ -7,8 +7,9 @@ episodes in one program and returns the same tidy table as the Gymnasium evaluat
 
 Both paths run the same agent code: the loops below call each algorithm's own functional core —
 :func:`robustdrl.agents.qrdqn.act` and :func:`~robustdrl.agents.qrdqn.train_phase`,
-:func:`robustdrl.agents.tqc.sample_action` and :func:`~robustdrl.agents.tqc.train_phase` (TQC and
-SAC), :func:`robustdrl.agents.ppo.update` — exactly the functions the Gymnasium host loops call.
+:func:`robustdrl.agents.soft_actor_critic.sample_action` and
+:func:`~robustdrl.agents.soft_actor_critic.train_phase` (TQC and SAC),
+:func:`robustdrl.agents.ppo.update` — exactly the functions the Gymnasium host loops call.
 Only the env (JAX-native instead of Gymnasium) and the bookkeeping around it differ.
 
 Off-policy schedule (QR-DQN, TQC, SAC), as the host loop: ``train_freq`` env steps, then (once
@@ -36,6 +37,7 @@ import numpy as np
 
 from robustdrl import signals
 from robustdrl.agents import ppo, qrdqn, tqc
+from robustdrl.agents import soft_actor_critic as sac_core
 from robustdrl.configs import check_alpha, check_penalize, check_seed, config_to_dict
 from robustdrl.envs.native import NativeEnv, make_native
 from robustdrl.errors import InvalidInputError
@@ -141,23 +143,23 @@ def _qrdqn_pieces(env: NativeEnv, config: qrdqn.QRDQNConfig, total_timesteps: in
                            config.learning_starts, config.buffer_size)
 
 
-def _soft_actor_critic_pieces(env: NativeEnv, config: Any, head: tqc.CriticHead, total_timesteps: int) -> OffPolicyPieces:
+def _soft_actor_critic_pieces(env: NativeEnv, config: Any, head: sac_core.CriticHead, total_timesteps: int) -> OffPolicyPieces:
     action_dim = env.action_dim
     low, high = _box(env)
 
     def init(key, alpha_train, alpha_test):
-        return tqc.init(key, env.obs_dim, action_dim, config, head, alpha=alpha_train)
+        return sac_core.init(key, env.obs_dim, action_dim, config, head, alpha=alpha_train)
 
     def behaviour(state, obs, key, step):
         random_key, sample_key = jax.random.split(key)
         uniform = jax.random.uniform(random_key, (action_dim,), jnp.float32, -1.0, 1.0)
-        sampled = tqc.sample_action(state.actor_params, obs[None], sample_key, config=config, action_dim=action_dim)[0][0]
+        sampled = sac_core.sample_action(state.actor_params, obs[None], sample_key, config=config, action_dim=action_dim)[0][0]
         return jnp.where(step < config.learning_starts, uniform, sampled)
 
     def train(state, buffer, start, end):
         progress = 1.0 - end.astype(jnp.float32) / total_timesteps  # the host loop's progress_remaining
-        state, _ = tqc.train_phase(state, buffer, progress, n_updates=config.updates_per_phase, config=config,
-                                   head=head, action_dim=action_dim)
+        state, _ = sac_core.train_phase(state, buffer, progress, n_updates=config.updates_per_phase, config=config,
+                                        head=head, action_dim=action_dim)
         return state
 
     return OffPolicyPieces(init, behaviour, train, lambda a: low + 0.5 * (a + 1.0) * (high - low), (action_dim,),
@@ -376,7 +378,7 @@ def _policy(algo: str, env: NativeEnv, config: Any) -> Callable[[Any, jax.Array]
         low, high = _box(env)
 
         def soft_actor_critic(state, obs):
-            action = tqc.deterministic_action(state.actor_params, obs[None], config=config, action_dim=env.action_dim)[0]
+            action = sac_core.deterministic_action(state.actor_params, obs[None], config=config, action_dim=env.action_dim)[0]
             return low + 0.5 * (action + 1.0) * (high - low)
 
         return soft_actor_critic
@@ -573,13 +575,21 @@ def _check_checkpoint_every(checkpoint_every: Any, program: RunProgram) -> int:
 
 
 def _chunks(program: RunProgram, chunk: int, start: int = 0) -> list[tuple[int, int, bool]]:
-    """The phases from ``start`` on as ``(first, end, train)`` chunks of at most ``chunk`` phases."""
+    """The phases from ``start`` on as ``(first, end, train)`` chunks: each segment cut into chunks
+    of ``chunk`` phases from its first, a remainder of one phase joined to the chunk before it. A
+    chunk is never a one-phase scan inside a longer segment: XLA removes a loop of one iteration
+    and fuses its body with what surrounds it, which changes the float rounding (the one-shot
+    program runs each segment as one scan)."""
+    chunk = max(2, chunk)
     chunks = []
     for first, end, train in program.segments:
-        lo = max(first, start)
-        while lo < end:
-            chunks.append((lo, min(lo + chunk, end), train))
-            lo = chunks[-1][1]
+        bounds = list(range(first, end, chunk)) + [end]
+        if len(bounds) > 2 and bounds[-1] - bounds[-2] == 1:
+            del bounds[-2]
+        chunks += [(lo, hi, train) for lo, hi in itertools.pairwise(bounds) if hi > start]
+    if chunks and chunks[0][0] < start:  # a checkpoint taken elsewhere than on this grid
+        lo, hi, train = chunks[0]
+        chunks[0] = (start, hi, train)
     return chunks
 
 

@@ -1,4 +1,5 @@
-"""Agents: one file per algorithm. ``ALGOS`` maps the CLI's ``--algo`` names to classes."""
+"""Agents: one file per algorithm, TQC and SAC on the soft actor-critic core of
+:mod:`robustdrl.agents.soft_actor_critic`. ``ALGOS`` maps the CLI's ``--algo`` names to classes."""
 
 from robustdrl.agents.base import Agent, OffPolicyAgent
 from robustdrl.agents.ppo import PPO, PPOConfig

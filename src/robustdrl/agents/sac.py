@@ -1,8 +1,10 @@
-"""SAC, the paper's continuous baseline (Haarnoja et al. 2018, with the learned temperature).
+"""SAC, the paper's continuous baseline (Haarnoja et al. 2018, with the learned temperature): its
+config, its critic head and the agent class.
 
-The same actor, temperature loss, update order and training loop as TQC (:mod:`robustdrl.agents.tqc`),
-with twin *mean* critics instead of quantile critics: a :class:`~robustdrl.agents.tqc.CriticEnsemble`
-with one atom per critic, the clipped double-Q target
+The same actor, temperature loss, update order and training loop as TQC (the soft actor-critic core
+of :mod:`robustdrl.agents.soft_actor_critic`), with twin *mean* critics instead of quantile critics
+(:class:`SACHead`): a :class:`~robustdrl.networks.CriticEnsemble` with one atom per critic, the
+clipped double-Q target
 
     y = r + γ (1 − terminated) (min_c Q_ψ̄c(s', a') − η log π_φ(a'|s')),   a' ~ π_φ(s'),
 
@@ -16,8 +18,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
+import jax
+import jax.numpy as jnp
+from jax import Array
 
-from robustdrl.agents.tqc import (
+from robustdrl.agents.soft_actor_critic import (
     CriticHead,
     SoftActorCriticAgent,
     SoftActorCriticConfig,
@@ -47,9 +52,33 @@ CONFIGS: dict[str, SACConfig] = {
 }
 
 
-def sac_head() -> CriticHead:
+@dataclass(frozen=True)
+class SACHead(CriticHead):
+    """Twin mean critics: one atom per critic (M = 1) and one target atom per row (K = 1).
+
+    - ``target_atoms``: clipped double Q, min_c Q_ψ̄c(s', a').
+    - ``critic_loss``: ½ Σ_c E[(Q_ψc(s, a) − y)²], the targets held fixed (Stable-Baselines3's SAC).
+    - ``actor_value``: min_c Q_ψc(s, a); α plays no part.
+    """
+
+    n_quantiles: int = 1
+    n_keep: int = 1
+
+    def target_atoms(self, next_q: Array) -> Array:
+        # Clipped double Q (SAC): the min over critics of their single atom.
+        return next_q[..., 0].min(axis=-1, keepdims=True)
+
+    def critic_loss(self, q: Array, targets: Array) -> Array:
+        # SAC (SB3): 0.5 Σ_c MSE(Q_c(s, a), y).
+        return 0.5 * jnp.sum(jnp.mean((q[..., 0] - jax.lax.stop_gradient(targets)) ** 2, axis=0))
+
+    def actor_value(self, q: Array, alpha: Array) -> Array:
+        return q[..., 0].min(axis=-1)
+
+
+def sac_head() -> SACHead:
     """Twin mean critics: one atom per critic, min-over-critics target and actor value, MSE loss."""
-    return CriticHead(n_quantiles=1, n_keep=1, kind="sac")
+    return SACHead(n_quantiles=1, n_keep=1)
 
 
 class SAC(SoftActorCriticAgent):
@@ -84,8 +113,8 @@ class SAC(SoftActorCriticAgent):
     def default_config_name(env_id: str | None) -> str:
         return default_config_for(env_id, "sac-default")
 
-    def _head(self) -> CriticHead:
+    def _head(self) -> SACHead:
         return sac_head()
 
 
-__all__ = ["CONFIGS", "SAC", "SACConfig", "sac_head"]
+__all__ = ["CONFIGS", "SAC", "SACConfig", "SACHead", "sac_head"]

@@ -181,7 +181,7 @@ def test_invalid_yaml_missing_quick_and_unknown_file(tmp_path, capsys, tiny_file
     assert run(["sweep", str(tiny_file), "--out", str(tmp_path / "o"), "--quick"]) == 2
     assert f"{tiny_file}: quick: --quick needs a quick: section" in capsys.readouterr().err
     assert run(["sweep", "no-such-experiment", "--out", str(tmp_path / "o")]) == 2
-    assert "shipped experiments: acrobot, cartpole" in capsys.readouterr().err
+    assert "shipped experiments: acrobot, acrobot_measures, cartpole" in capsys.readouterr().err
     with pytest.raises(InvalidInputError, match="--backend must be one of local, ray"):
         run_sweep(tiny_file, tmp_path / "o", backend="slurm")
     assert not (tmp_path / "o").exists()

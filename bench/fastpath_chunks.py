@@ -59,8 +59,8 @@ def main() -> None:
     left, right = flatten_pytree(results[False].states), flatten_pytree(results[True].states)
     same = all(np.array_equal(left[k], right[k]) for k in left)
     one, chunk = statistics.median(times[False]), statistics.median(times[True])
-    phases = fastpath._chunk_phases(fastpath._make_run("qrdqn", fastpath.make_native("CartPole-v1"),
-                                                       results[True].config, args.steps), args.agents)
+    phases = max(2, fastpath._chunk_phases(fastpath._make_run("qrdqn", fastpath.make_native("CartPole-v1"),
+                                                       results[True].config, args.steps), args.agents))
     print(f"QR-DQN CartPole, {args.agents} agents x {args.steps} steps, {args.repeats} runs each (median):")
     print(f"  one compiled program : {one:7.2f} s   {sorted(round(t, 2) for t in times[False])}")
     print(f"  chunks of {phases} phases : {chunk:7.2f} s   {sorted(round(t, 2) for t in times[True])}")

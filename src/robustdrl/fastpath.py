@@ -52,7 +52,7 @@ FAST_ALGOS = ("qrdqn", "tqc", "sac", "ppo")
 AUTO_FAST_ALGOS = ("qrdqn",)
 # Agent-steps per compiled chunk (agents vmapped together x env steps): small enough that control
 # comes back to Python within about a second on a CPU, large enough that the calls cost nothing.
-CHUNK_AGENT_STEPS = 4096
+CHUNK_AGENT_STEPS = 1024
 
 
 @dataclass

@@ -38,7 +38,25 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_text(DOCS / f"{args.name}_report.md", text)
         print(f"wrote {DOCS / f'{args.name}_report.md'} and {len(figures)} figures\n")
         print(summary_table(pd.read_csv(folder / "summary.csv")))
+        print()
+        print(per_seed_table(pd.read_csv(args.sweep / "results.csv")))
     return 0
+
+
+def per_seed_table(results: pd.DataFrame, columns: int = 10) -> str:
+    """Mean return over the episodes per agent and seed at about ``columns`` of the grid's values
+    (the ends and the training value always among them)."""
+    values = sorted(results["value"].unique())
+    if len(values) > columns:
+        picks = {values[0], values[-1], 1.0} | set(values[:: max(1, len(values) // (columns - 2))])
+        values = sorted(v for v in values if v in picks)[:columns]
+    keys = ["algo", "alpha", "penalize", "seed"] + (["risk"] if "risk" in results else [])
+    means = results[results["value"].isin(values)].groupby([*keys, "value"])["return"].mean().unstack("value")
+    lines = ["| agent | " + " | ".join(f"{v:g}" for v in values) + " |", "| --- |" + " ---: |" * len(values)]
+    for index, row in means.iterrows():
+        spec = pd.Series(dict(zip(keys, index, strict=True)))
+        lines.append(f"| {agent_name(spec)} s{spec['seed']} | " + " | ".join(f"{row[v]:.0f}" for v in values) + " |")
+    return "\n".join(lines)
 
 
 def _cell(row: pd.Series, column: str) -> str:

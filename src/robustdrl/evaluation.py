@@ -19,7 +19,6 @@ states, and the same call gives the same table.
 
 from __future__ import annotations
 
-import itertools
 import math
 import numbers
 from collections import Counter
@@ -35,6 +34,7 @@ from robustdrl import registry, signals
 from robustdrl.configs import check_seed, finite_float, show
 from robustdrl.errors import InvalidInputError
 from robustdrl.risk import DEFAULT_RISK
+from robustdrl.tables import grid_points, result_table
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
 
@@ -267,12 +267,6 @@ def _check_axes(param: str | Mapping[str, Any], values: Sequence[float] | str | 
     return axes
 
 
-def grid_points(axes: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:
-    """The product of the axes, the first parameter varying slowest."""
-    names = list(axes)
-    return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*(axes[n] for n in names))]
-
-
 def _resolve_policy(policy: Any, env_id: str | None, env_params: dict[str, Any] | None
                     ) -> tuple[Any, str, dict[str, Any]]:
     """A loaded policy, its env id (the agent's by default) and the fixed params (its training ones)."""
@@ -347,31 +341,6 @@ def episode_returns(policy: Any, env_id: str, points: Sequence[Mapping[str, floa
     return returns.reshape(len(points), len(seeds)), lengths.reshape(len(points), len(seeds))
 
 
-def _result_table(env_id: str, meta: dict[str, Any], axes: Mapping[str, Sequence[float]],
-                  returns: np.ndarray, lengths: np.ndarray) -> pd.DataFrame:
-    """The tidy table: ``param, value`` for one axis (the paper's grid), one column per parameter otherwise."""
-    points, episodes = returns.shape
-    n = points * episodes
-    columns: dict[str, Any] = {
-        "env": [env_id] * n,
-        "algo": [meta.get("algo")] * n,
-        "alpha": np.full(n, meta.get("alpha", np.nan), np.float64),
-        "penalize": [meta.get("penalize")] * n,
-        "seed": np.full(n, meta["seed"], np.int64) if "seed" in meta else np.full(n, np.nan),
-        "param": [",".join(axes)] * n,
-    }
-    if len(axes) == 1:
-        columns["value"] = np.repeat(np.asarray(next(iter(axes.values())), np.float64), episodes)
-    else:
-        for name, column in zip(axes, zip(*(p.values() for p in grid_points(axes)), strict=True), strict=True):
-            columns[name] = np.repeat(np.asarray(column, np.float64), episodes)
-    columns["episode"] = np.tile(np.arange(episodes, dtype=np.int64), points)
-    columns["return"] = returns.reshape(-1)
-    columns["length"] = lengths.reshape(-1)
-    columns["risk"] = [meta.get("risk")] * n  # last, as in RESULT_COLUMNS
-    return pd.DataFrame(columns)
-
-
 def evaluate_robustness(policy: Any, env_id: str | None, param: str | Mapping[str, Any],
                         values: Sequence[float] | str | None = None, episodes: int = 20, seed: int = 0,
                         env_params: dict[str, Any] | None = None, backend: str = "gymnasium") -> pd.DataFrame:
@@ -404,7 +373,7 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str | Mapping[st
     _, meta = as_batch_policy(policy)
     seeds = [seed + i for i in range(episodes)]
     returns, lengths = episode_returns(policy, env_id, grid_points(axes), seeds, fixed, backend)
-    return _result_table(env_id, meta, axes, returns, lengths)
+    return result_table(env_id, meta, axes, returns, lengths)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -5,19 +5,16 @@ into a single jitted function and vmaps it over seeds × α × penalize modes, s
 compilation and runs as batched matmuls. ``evaluate_many`` runs agents × parameter values ×
 episodes in one program and returns the same tidy table as the Gymnasium evaluation.
 
-Both paths run the same agent code: the loops below call each algorithm's own functional core —
-:func:`robustdrl.agents.qrdqn.act` and :func:`~robustdrl.agents.qrdqn.train_phase`,
-:func:`robustdrl.agents.soft_actor_critic.sample_action` and
-:func:`~robustdrl.agents.soft_actor_critic.train_phase` (TQC and SAC),
-:func:`robustdrl.agents.ppo.update` — exactly the functions the Gymnasium host loops call.
-Only the env (JAX-native instead of Gymnasium) and the bookkeeping around it differ.
-
-Off-policy schedule (QR-DQN, TQC, SAC), as the host loop: ``train_freq`` env steps, then (once
-past ``learning_starts``) ``gradient_steps`` updates; random actions before ``learning_starts``.
-Transitions collected after the last training phase cannot influence the agent, so a run of T
-steps collects ``(T // train_freq) * train_freq`` of them. PPO, as its host loop: whole rollouts of
-``n_envs × n_steps`` steps while fewer than T were collected, running observation/return
-statistics updated at every step, linear schedules over the run.
+Both paths run the same agent code. Each algorithm's file defines its run on a JAX-native env
+(``native_program``: :func:`robustdrl.agents.qrdqn.native_program`, the soft actor-critic loop of
+TQC and SAC in :func:`robustdrl.agents.soft_actor_critic.native_program`,
+:func:`robustdrl.agents.ppo.native_program`) from the step functions its Gymnasium host loop
+calls — acting, the ε and learning-rate schedules, action rescaling, reward and observation
+normalisation, the training phase or update. The off-policy algorithms share one loop
+(:func:`robustdrl.agents.program.off_policy_program`). This module is the driver: it compiles a
+run, vmaps it over agents, runs it in chunks (progress bar, checkpoints, signals between them) and
+evaluates agents in one program. Only the env (JAX-native instead of Gymnasium) and the random
+streams (JAX keys inside the program) differ from the host loops.
 """
 
 from __future__ import annotations
@@ -25,7 +22,6 @@ from __future__ import annotations
 import functools
 import itertools
 import json
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,14 +32,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from robustdrl import signals
-from robustdrl.agents import ppo, qrdqn, tqc
-from robustdrl.agents import soft_actor_critic as sac_core
+from robustdrl.agents import ppo, qrdqn, sac, tqc
+from robustdrl.agents.program import RunProgram
 from robustdrl.configs import check_alpha, check_penalize, check_seed, config_to_dict
 from robustdrl.envs.native import NativeEnv, make_native
 from robustdrl.errors import InvalidInputError
-from robustdrl.randomize import Randomization, draw, episode_key_from, make_randomization
-from robustdrl.replay import Transition, replay_add, replay_init
+from robustdrl.randomize import EpisodePhysics, Randomization, make_randomization
 from robustdrl.risk import DEFAULT_RISK, check_risk_param
+from robustdrl.tables import result_table
 
 FAST_ALGOS = ("qrdqn", "tqc", "sac", "ppo")
 # Where ``--backend auto`` and sweeps take the fast path. TQC, SAC and PPO run on it through
@@ -98,313 +94,22 @@ class SweepResult:
 
 
 # ----------------------------------------------------------------------------------------------
-# Per-algorithm pieces: initial state, behaviour action, training phase, evaluation policy
+# Each algorithm's run and evaluation policy, defined in its own file
 # ----------------------------------------------------------------------------------------------
 
-
-@dataclass(frozen=True)
-class OffPolicyPieces:
-    """What the shared off-policy loop needs from one algorithm (all pure functions)."""
-
-    init: Callable[[jax.Array, jax.Array, jax.Array], Any]  # (key, α_train, α_test) -> state
-    behaviour: Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]  # (state, obs, key, step) -> stored action
-    train: Callable[[Any, Any, jax.Array, jax.Array], Any]  # (state, buffer, phase start, phase end) -> state
-    to_env: Callable[[jax.Array], jax.Array]  # stored action -> env action
-    action_shape: tuple[int, ...]
-    action_dtype: Any
-    train_freq: int
-    learning_starts: int
-    buffer_size: int
-
-
-def _box(env: NativeEnv) -> tuple[float, float]:
-    return float(env.action_low), float(env.action_high)
-
-
-def _qrdqn_pieces(env: NativeEnv, config: qrdqn.QRDQNConfig, total_timesteps: int) -> OffPolicyPieces:
-    n_actions = env.n_actions
-    interval = config.target_update_interval
-
-    def init(key, alpha_train, alpha_test):
-        state = qrdqn.init(key, (env.obs_dim,), n_actions, config)
-        return state.replace(risk=qrdqn.RiskParams(alpha_train=alpha_train, alpha_test=alpha_test))
-
-    def behaviour(state, obs, key, step):
-        epsilon = jnp.where(step < config.learning_starts, 1.0, qrdqn.epsilon_schedule(step, total_timesteps, config))
-        return qrdqn.act(state, obs[None], key, explore=True, epsilon=epsilon, config=config, n_actions=n_actions)[0]
-
-    def train(state, buffer, start, end):
-        n_target = end // interval - start // interval  # target-update events at steps in (start, end]
-        state, _ = qrdqn.train_phase(state, buffer, n_target.astype(jnp.int32), n_updates=config.updates_per_phase,
-                                     config=config, n_actions=n_actions)
-        return state
-
-    return OffPolicyPieces(init, behaviour, train, lambda a: a, (), jnp.int32, config.train_freq,
-                           config.learning_starts, config.buffer_size)
-
-
-def _soft_actor_critic_pieces(env: NativeEnv, config: Any, head: sac_core.CriticHead, total_timesteps: int) -> OffPolicyPieces:
-    action_dim = env.action_dim
-    low, high = _box(env)
-
-    def init(key, alpha_train, alpha_test):
-        return sac_core.init(key, env.obs_dim, action_dim, config, head, alpha=alpha_train)
-
-    def behaviour(state, obs, key, step):
-        random_key, sample_key = jax.random.split(key)
-        uniform = jax.random.uniform(random_key, (action_dim,), jnp.float32, -1.0, 1.0)
-        sampled = sac_core.sample_action(state.actor_params, obs[None], sample_key, config=config, action_dim=action_dim)[0][0]
-        return jnp.where(step < config.learning_starts, uniform, sampled)
-
-    def train(state, buffer, start, end):
-        progress = 1.0 - end.astype(jnp.float32) / total_timesteps  # the host loop's progress_remaining
-        state, _ = sac_core.train_phase(state, buffer, progress, n_updates=config.updates_per_phase, config=config,
-                                        head=head, action_dim=action_dim)
-        return state
-
-    return OffPolicyPieces(init, behaviour, train, lambda a: low + 0.5 * (a + 1.0) * (high - low), (action_dim,),
-                           jnp.float32, config.train_freq, config.learning_starts, config.buffer_size)
-
-
-@dataclass(frozen=True)
-class RunProgram:
-    """One agent's run as pure functions, for ``train_many`` to jit, vmap and drive in chunks.
-
-    ``init(key, α_train, α_test) -> state``; ``begin(state, key, α_train, α_test, physics) -> carry``
-    (the loop's whole state: agent, replay or envs, keys); ``advance(carry, indices, physics, train)
-    -> (carry, (mean_return, episodes))`` runs the phases (rollouts for PPO) ``indices``; the run is
-    ``begin`` then ``advance`` over each segment ``(first, end, train)`` in turn, so running a
-    segment in several chunks computes the same numbers. ``steps``: the env step ending each phase.
-    """
-
-    init: Callable[..., Any]
-    begin: Callable[..., Any]
-    advance: Callable[..., Any]
-    segments: tuple[tuple[int, int, bool], ...]
-    steps: np.ndarray
-    steps_per_phase: int
-
-
-@dataclass(frozen=True)
-class EpisodePhysics:
-    """The training physics of each episode: the run's constant physics, or, with domain
-    randomisation, a draw per episode (:mod:`robustdrl.randomize`) carried in the loop's state as
-    ``(agent key, physics, episodes started)`` per env. Without randomisation that state is None
-    and the program is exactly the one of constant physics."""
-
-    env: NativeEnv
-    randomization: Randomization = Randomization()
-    base: tuple[tuple[str, float], ...] = ()  # user-facing values besides the randomised ones
-
-    def _physics(self, drawn: dict[str, jax.Array]) -> dict[str, jax.Array]:
-        values = {**self.env.family.defaults(), **dict(self.base), **drawn}
-        return {k: jnp.asarray(v, jnp.float32) for k, v in self.env.family.physics(values).items()}
-
-    def _draw(self, key: jax.Array, env_index: Any, episode: Any) -> dict[str, jax.Array]:
-        return self._physics(draw(self.randomization, episode_key_from(key, env_index, episode)))
-
-    def first(self, key: jax.Array, n_envs: int | None = None) -> Any:
-        """The state at the first reset: episode 0 of every env drawn."""
-        if not self.randomization:
-            return None
-        if n_envs is None:
-            return (key, self._draw(key, 0, 0), jnp.int32(1))
-        indices = jnp.arange(n_envs)
-        return (key, jax.vmap(lambda i: self._draw(key, i, 0))(indices), jnp.ones(n_envs, jnp.int32))
-
-    def current(self, episodes: Any, physics: dict[str, jax.Array]) -> dict[str, jax.Array]:
-        """The physics to step with now."""
-        return physics if episodes is None else episodes[1]
-
-    def after(self, episodes: Any, done: jax.Array) -> Any:
-        """Where an episode ended, the next one's draw."""
-        if episodes is None:
-            return None
-        key, physics, started = episodes
-        if done.ndim == 0:
-            fresh = self._draw(key, 0, started)
-        else:
-            fresh = jax.vmap(lambda i, n: self._draw(key, i, n))(jnp.arange(done.shape[0]), started)
-        pick = lambda new, old: jnp.where(done.reshape(done.shape + (1,) * (new.ndim - done.ndim)), new, old)  # noqa: E731
-        return (key, jax.tree.map(pick, fresh, physics), started + done.astype(jnp.int32))
-
-
-def _off_policy_run(env: NativeEnv, pieces: OffPolicyPieces, total_timesteps: int,
-                    episode_physics: EpisodePhysics) -> RunProgram:
-    """The off-policy loop of one agent: a warm segment of phases without training, then phases
-    of ``train_freq`` env steps each followed by a training phase."""
-    freq = pieces.train_freq
-    n_phases = total_timesteps // freq
-    if n_phases < 1:
-        raise InvalidInputError(f"total_timesteps {total_timesteps} is less than one train_freq ({freq})")
-    # Phase p (1-based) ends at env step p·freq; it trains iff p·freq > learning_starts.
-    warm_phases = min(pieces.learning_starts // freq, n_phases)
-    capacity = min(pieces.buffer_size, n_phases * freq)
-
-    def init(key, alpha_train, alpha_test):
-        return pieces.init(jax.random.split(key, 3)[0], alpha_train, alpha_test)
-
-    def begin(state, key, alpha_train, alpha_test, physics):
-        _, env_key, loop_key = jax.random.split(key, 3)
-        buffer = replay_init(capacity, (env.obs_dim,), pieces.action_shape, pieces.action_dtype)
-        env_state, obs = env.reset(env_key, physics)
-        return (state, buffer, env_state, obs, jnp.float32(0.0), loop_key, episode_physics.first(key))
-
-    def env_step(carry, physics):
-        state, env_state, obs, episode_return, key, step, drawn = carry
-        key, act_key, reset_key = jax.random.split(key, 3)
-        action = pieces.behaviour(state, obs, act_key, step)
-        next_state, next_obs, reward, terminated, truncated = env.step(
-            env_state, pieces.to_env(action), episode_physics.current(drawn, physics))
-        done = terminated | truncated
-        transition = Transition(obs, action, reward, next_obs, terminated, truncated)
-        reset_state, reset_obs = env.reset(reset_key, physics)
-        env_state = jax.tree.map(lambda r, n: jnp.where(done, r, n), reset_state, next_state)
-        finished_return = episode_return + reward
-        carry = (state, env_state, jnp.where(done, reset_obs, next_obs),
-                 jnp.where(done, 0.0, finished_return), key, step + 1, episode_physics.after(drawn, done))
-        return carry, (transition, done, finished_return)
-
-    def phase(carry, phase_index, physics, train: bool):
-        state, buffer, env_state, obs, episode_return, key, drawn = carry
-        start = phase_index * freq
-        (state, env_state, obs, episode_return, key, _, drawn), (transitions, done, returns) = jax.lax.scan(
-            lambda c, _: env_step(c, physics), (state, env_state, obs, episode_return, key, start, drawn), None,
-            length=freq)
-        buffer = replay_add(buffer, transitions)
-        if train:
-            state = pieces.train(state, buffer, start, start + freq)
-        episodes = done.sum()
-        mean_return = jnp.where(episodes > 0, (returns * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
-        return (state, buffer, env_state, obs, episode_return, key, drawn), (mean_return, episodes)
-
-    def advance(carry, indices, physics, train: bool):
-        return jax.lax.scan(lambda c, i: phase(c, i, physics, train), carry, indices)
-
-    steps = (np.arange(n_phases) + 1) * freq
-    return RunProgram(init, begin, advance, ((0, warm_phases, False), (warm_phases, n_phases, True)), steps, freq)
-
-
-def _ppo_run(env: NativeEnv, config: ppo.PPOConfig, total_timesteps: int,
-             episode_physics: EpisodePhysics) -> RunProgram:
-    """PPO's host loop as a :class:`RunProgram` of rollouts (one segment); α unused."""
-    n_envs, n_steps = config.n_envs, config.n_steps
-    n_rollouts = math.ceil(total_timesteps / (n_envs * n_steps))
-    continuous = not env.discrete
-    action_dim = env.action_dim if continuous else env.n_actions
-    net = ppo.make_network(config, action_dim, continuous)
-    reset_many = jax.vmap(env.reset, in_axes=(0, None))
-    # With domain randomisation every env steps at its own episode's physics.
-    step_many = jax.vmap(env.step, in_axes=(0, 0, 0 if episode_physics.randomization else None))
-
-    def policy_obs(stats, raw):
-        return ppo.normalize(stats, raw, config.clip_obs) if config.normalize_obs else raw
-
-    def scheduled(initial: float, kind: str, progress_remaining):
-        return initial * jnp.maximum(progress_remaining, 0.0) if kind == "linear" else jnp.float32(initial)
-
-    def init(key, alpha_train, alpha_test):
-        return ppo.init(jax.random.split(key, 3)[0], (env.obs_dim,), action_dim, continuous, config)
-
-    def begin(state, key, alpha_train, alpha_test, physics):
-        _, env_key, loop_key = jax.random.split(key, 3)
-        env_states, raw_obs = reset_many(jax.random.split(env_key, n_envs), physics)
-        obs_stats = state.obs_stats
-        if config.normalize_obs:  # the reset observations enter the statistics first, as on the host
-            obs_stats = ppo.running_stats_update(obs_stats, raw_obs)
-        zeros = jnp.zeros(n_envs, jnp.float32)
-        return (state, env_states, raw_obs, obs_stats, zeros, zeros, loop_key, episode_physics.first(key, n_envs))
-
-    def advance(carry, indices, physics, train: bool):
-        def env_step(carry, _):
-            params, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key, drawn = carry
-            key, sample_key, reset_key = jax.random.split(key, 3)
-            obs = policy_obs(obs_stats, raw_obs)
-            dist = net.apply(params, obs, method=ppo.ActorCritic.policy)
-            actions = ppo.sample(sample_key, dist, continuous)
-            log_probs = ppo.log_prob(dist, actions, continuous)
-            env_actions = jnp.clip(actions, env.action_low, env.action_high) if continuous else actions
-            next_states, next_raw, rewards, terminated, truncated = step_many(
-                env_states, env_actions, episode_physics.current(drawn, physics))
-            done = terminated | truncated
-            reset_states, reset_raw = reset_many(jax.random.split(reset_key, n_envs), physics)
-            env_states = jax.tree.map(lambda r, n: jnp.where(done.reshape(-1, *[1] * (n.ndim - 1)), r, n),
-                                      reset_states, next_states)
-            returned_raw = jnp.where(done[:, None], reset_raw, next_raw)  # what a Gymnasium vector env returns
-            if config.normalize_obs:
-                obs_stats = ppo.running_stats_update(obs_stats, returned_raw)
-            train_rewards = rewards
-            if config.normalize_reward:
-                discounted = discounted * config.gamma + rewards
-                return_stats = ppo.running_stats_update(return_stats, discounted)
-                train_rewards = jnp.clip(rewards / jnp.sqrt(return_stats.var + 1e-8), -config.clip_reward,
-                                         config.clip_reward)
-                discounted = jnp.where(done, 0.0, discounted)
-            finished = episode_returns + rewards
-            step = ppo.Rollout(obs=obs, actions=actions, log_probs=log_probs, rewards=train_rewards.astype(jnp.float32),
-                               terminated=terminated, truncated=truncated,
-                               next_obs=policy_obs(obs_stats, next_raw))  # the true successor (final obs at an end)
-            carry = (params, env_states, returned_raw, obs_stats, return_stats, discounted,
-                     jnp.where(done, 0.0, finished), key, episode_physics.after(drawn, done))
-            return carry, (step, done, finished)
-
-        def rollout(carry, index):
-            state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn = carry
-            (_, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key, drawn), (batch, done, finished) = (
-                jax.lax.scan(env_step, (state.params, env_states, raw_obs, obs_stats, state.return_stats, discounted,
-                                        episode_returns, key, drawn), None, length=n_steps))
-            progress = 1.0 - (index + 1).astype(jnp.float32) * (n_envs * n_steps) / total_timesteps
-            lr = scheduled(config.learning_rate, config.lr_schedule, progress)
-            clip = jnp.maximum(scheduled(config.clip_range, config.clip_schedule, progress), 1e-8)
-            state = state.replace(obs_stats=obs_stats, return_stats=return_stats)
-            state, _ = ppo.update(state, batch, lr, clip, config=config, action_dim=action_dim, continuous=continuous)
-            episodes = done.sum()
-            mean_return = jnp.where(episodes > 0, (finished * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
-            return (state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn), (mean_return, episodes)
-
-        return jax.lax.scan(rollout, carry, indices)
-
-    steps = (np.arange(n_rollouts) + 1) * n_envs * n_steps
-    return RunProgram(init, begin, advance, ((0, n_rollouts, True),), steps, n_envs * n_steps)
+# algo -> its module, which defines ``native_program(env, config, total_timesteps, episode_physics)``
+# (a RunProgram) and ``native_policy(env, config)`` ((state, obs) -> env action).
+ALGORITHM_MODULES = {"qrdqn": qrdqn, "tqc": tqc, "sac": sac, "ppo": ppo}
 
 
 def _policy(algo: str, env: NativeEnv, config: Any) -> Callable[[Any, jax.Array], jax.Array]:
-    """(agent state, one observation) -> the evaluation policy's env action, per algorithm."""
-    if algo == "qrdqn":
-        net = qrdqn.make_network(config, env.n_actions)
-        return lambda state, obs: qrdqn.greedy_action(
-            net.apply(state.params, obs[None]), state.risk.alpha_test, config.risk)[0]
-    if algo in ("tqc", "sac"):
-        low, high = _box(env)
-
-        def soft_actor_critic(state, obs):
-            action = sac_core.deterministic_action(state.actor_params, obs[None], config=config, action_dim=env.action_dim)[0]
-            return low + 0.5 * (action + 1.0) * (high - low)
-
-        return soft_actor_critic
-    continuous = not env.discrete
-    action_dim = env.action_dim if continuous else env.n_actions
-
-    def proximal(state, obs):
-        action = ppo.act(state, obs[None], jax.random.PRNGKey(0), explore=False, config=config,
-                         action_dim=action_dim, continuous=continuous)[0][0]
-        return jnp.clip(action, env.action_low, env.action_high) if continuous else action
-
-    return proximal
+    """(agent state, one observation) -> the evaluation policy's env action."""
+    return ALGORITHM_MODULES[algo].native_policy(env, config)
 
 
 def _make_run(algo: str, env: NativeEnv, config: Any, total_timesteps: int,
-              episode_physics: EpisodePhysics | None = None):
-    episode_physics = episode_physics or EpisodePhysics(env)
-    if algo == "qrdqn":
-        return _off_policy_run(env, _qrdqn_pieces(env, config, total_timesteps), total_timesteps, episode_physics)
-    if algo in ("tqc", "sac"):
-        from robustdrl.agents.sac import sac_head
-
-        head = tqc.tqc_head(config) if algo == "tqc" else sac_head()
-        return _off_policy_run(env, _soft_actor_critic_pieces(env, config, head, total_timesteps), total_timesteps,
-                               episode_physics)
-    return _ppo_run(env, config, total_timesteps, episode_physics)
+              episode_physics: EpisodePhysics | None = None) -> RunProgram:
+    return ALGORITHM_MODULES[algo].native_program(env, config, total_timesteps, episode_physics or EpisodePhysics(env))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -476,37 +181,13 @@ def train_many(
     comes back to Python between them (the progress bar, checkpoints, and SIGINT/SIGTERM within
     :func:`robustdrl.signals.stop_on_signals`); chunking does not change the numbers.
     """
-    from robustdrl.agents.base import agent_class
-    from robustdrl.configs import replace_config, resolve_named_config
-
-    if algo not in FAST_ALGOS:
-        raise InvalidInputError(f"the fast path supports algo {', '.join(FAST_ALGOS)}; got {algo!r}")
     if not isinstance(total_timesteps, int) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
         raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
-    env = make_native(env_id)
-    if algo == "qrdqn" and not env.discrete:
-        raise InvalidInputError(f"QR-DQN needs a discrete action space; {env_id} has continuous actions "
-                                "(use tqc or sac)")
-    if algo in ("tqc", "sac") and env.discrete:
-        raise InvalidInputError(f"{algo.upper()} needs a continuous action space; {env_id} has discrete actions "
-                                "(use qrdqn)")
-    cls = agent_class(algo)
-    config_name, base = resolve_named_config(config, cls.named_configs, cls.config_class, cls.default_config_name(env_id))
-    if risk is not None and getattr(cls, "uses_risk", True):
-        overrides = {**overrides, "risk": risk}
-    elif risk not in (None, DEFAULT_RISK):
-        raise InvalidInputError(f"{algo} has no return distribution: risk measures need qrdqn or tqc, got {risk!r}")
-    config = replace_config(base, overrides) if overrides else base
+    env, cls, config_name, config = _fast_config(algo, env_id, config, risk, overrides)
     risk = getattr(config, "risk", DEFAULT_RISK)
-    agents = agents if agents is not None else agent_grid(seeds, alphas, penalize, risk)
-    for spec in agents:
-        cls.valid_penalize(spec["penalize"])  # as the agent classes check it (TQC refuses "test")
+    agents = _fast_agents(cls, algo, agents if agents is not None else agent_grid(seeds, alphas, penalize, risk))
     if group_size is not None and (not isinstance(group_size, int) or isinstance(group_size, bool) or group_size < 1):
         raise InvalidInputError(f"group_size must be an integer >= 1 or None, got {group_size!r}")
-    if not getattr(cls, "uses_risk", True):
-        if any(a["alpha"] != 0 for a in agents):
-            raise InvalidInputError(f"{algo} has no return distribution to penalise: alphas must be [0]")
-        agents = [{**a, "penalize": "none"} for a in agents]  # as the sweep records these agents
     physics = env.physics(**(env_params or {}))
     randomization = make_randomization(randomize, env.family, env_id)
     base = tuple(env.family.validate(env_params or {}, env_id).items())
@@ -534,6 +215,43 @@ def train_many(
     return SweepResult(algo, env_id, config, config_name, total_timesteps, agents, states, program.steps,
                        np.asarray(returns, np.float64), np.asarray(episodes), dict(env_params or {}),
                        randomization)
+
+
+def _fast_config(algo: str, env_id: str, config: Any, risk: str | None, overrides: dict[str, Any]
+                 ) -> tuple[NativeEnv, Any, str, Any]:
+    """The JAX-native env, the algorithm's agent class, and the config (named or given, with the
+    risk measure and overrides) — each refused as the agent classes refuse it."""
+    from robustdrl.agents.base import agent_class
+    from robustdrl.configs import replace_config, resolve_named_config
+
+    if algo not in FAST_ALGOS:
+        raise InvalidInputError(f"the fast path supports algo {', '.join(FAST_ALGOS)}; got {algo!r}")
+    env = make_native(env_id)
+    if algo == "qrdqn" and not env.discrete:
+        raise InvalidInputError(f"QR-DQN needs a discrete action space; {env_id} has continuous actions "
+                                "(use tqc or sac)")
+    if algo in ("tqc", "sac") and env.discrete:
+        raise InvalidInputError(f"{algo.upper()} needs a continuous action space; {env_id} has discrete actions "
+                                "(use qrdqn)")
+    cls = agent_class(algo)
+    config_name, base = resolve_named_config(config, cls.named_configs, cls.config_class, cls.default_config_name(env_id))
+    if risk is not None and getattr(cls, "uses_risk", True):
+        overrides = {**overrides, "risk": risk}
+    elif risk not in (None, DEFAULT_RISK):
+        raise InvalidInputError(f"{algo} has no return distribution: risk measures need qrdqn or tqc, got {risk!r}")
+    return env, cls, config_name, (replace_config(base, overrides) if overrides else base)
+
+
+def _fast_agents(cls: Any, algo: str, agents: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The agents checked as the agent classes check them (TQC refuses ``penalize="test"``; SAC
+    and PPO have no α), recorded as the sweep records them."""
+    for spec in agents:
+        cls.valid_penalize(spec["penalize"])
+    if not getattr(cls, "uses_risk", True):
+        if any(a["alpha"] != 0 for a in agents):
+            raise InvalidInputError(f"{algo} has no return distribution to penalise: alphas must be [0]")
+        agents = [{**a, "penalize": "none"} for a in agents]
+    return agents
 
 
 def _vmapped_start(program: RunProgram):
@@ -766,21 +484,14 @@ def evaluate_many(result: SweepResult, param: str | None = None, values: Sequenc
     per_key = jax.vmap(_episode_fn(env, policy), in_axes=(None, None, 0))
     per_value = jax.vmap(per_key, in_axes=(None, 0, None))
     per_agent = jax.jit(jax.vmap(per_value, in_axes=(0, None, None)))
-    risk = getattr(result.config, "risk", DEFAULT_RISK)
     returns, lengths = per_agent(result.states, physics, reset_keys)
-    returns, lengths = np.asarray(returns), np.asarray(lengths)  # (agents, values, episodes)
-    rows = []
-    for a, spec in enumerate(result.agents):
-        for v, value in enumerate(values):
-            for e in range(episodes):
-                rows.append({
-                    "env": result.env_id, "algo": result.algo, "alpha": spec["alpha"], "penalize": spec["penalize"],
-                    "seed": spec["seed"], "param": param if param is not None else "nominal",
-                    "value": float(value) if value is not None else float("nan"),
-                    "episode": e, "return": float(returns[a, v, e]), "length": int(lengths[a, v, e]),
-                    "risk": risk,
-                })
-    return pd.DataFrame(rows)
+    returns, lengths = np.asarray(returns, np.float64), np.asarray(lengths, np.int64)  # (agents, values, episodes)
+    axes = {param if param is not None else "nominal": [float(v) if v is not None else float("nan") for v in values]}
+    risk = getattr(result.config, "risk", DEFAULT_RISK)
+    tables = [result_table(result.env_id, {"algo": result.algo, "alpha": spec["alpha"], "penalize": spec["penalize"],
+                                           "seed": spec["seed"], "risk": risk}, axes, returns[a], lengths[a])
+              for a, spec in enumerate(result.agents)]
+    return pd.concat(tables, ignore_index=True)
 
 
 __all__ = ["AUTO_FAST_ALGOS", "FAST_ALGOS", "SweepResult", "agent_grid", "evaluate_many", "evaluate_points", "train_many"]

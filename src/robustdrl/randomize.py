@@ -176,6 +176,50 @@ def host_draw(randomization: Randomization, seed: int, env_index: int, episode: 
             else float(np.float32(value)) for name, value in values.items()}
 
 
+@dataclass(frozen=True)
+class EpisodePhysics:
+    """The training physics of each episode: the run's constant physics, or, with domain
+    randomisation, a draw per episode inside the compiled program (the draws of the module
+    docstring), carried in the loop's state as ``(agent key, physics, episodes started)`` per env. Without randomisation that state is None
+    and the program is exactly the one of constant physics."""
+
+    env: Any  # a robustdrl.envs.native.NativeEnv
+    randomization: Randomization = Randomization()
+    base: tuple[tuple[str, float], ...] = ()  # user-facing values besides the randomised ones
+
+    def _physics(self, drawn: dict[str, jax.Array]) -> dict[str, jax.Array]:
+        values = {**self.env.family.defaults(), **dict(self.base), **drawn}
+        return {k: jnp.asarray(v, jnp.float32) for k, v in self.env.family.physics(values).items()}
+
+    def _draw(self, key: jax.Array, env_index: Any, episode: Any) -> dict[str, jax.Array]:
+        return self._physics(draw(self.randomization, episode_key_from(key, env_index, episode)))
+
+    def first(self, key: jax.Array, n_envs: int | None = None) -> Any:
+        """The state at the first reset: episode 0 of every env drawn."""
+        if not self.randomization:
+            return None
+        if n_envs is None:
+            return (key, self._draw(key, 0, 0), jnp.int32(1))
+        indices = jnp.arange(n_envs)
+        return (key, jax.vmap(lambda i: self._draw(key, i, 0))(indices), jnp.ones(n_envs, jnp.int32))
+
+    def current(self, episodes: Any, physics: dict[str, jax.Array]) -> dict[str, jax.Array]:
+        """The physics to step with now."""
+        return physics if episodes is None else episodes[1]
+
+    def after(self, episodes: Any, done: jax.Array) -> Any:
+        """Where an episode ended, the next one's draw."""
+        if episodes is None:
+            return None
+        key, physics, started = episodes
+        if done.ndim == 0:
+            fresh = self._draw(key, 0, started)
+        else:
+            fresh = jax.vmap(lambda i, n: self._draw(key, i, n))(jnp.arange(done.shape[0]), started)
+        pick = lambda new, old: jnp.where(done.reshape(done.shape + (1,) * (new.ndim - done.ndim)), new, old)  # noqa: E731
+        return (key, jax.tree.map(pick, fresh, physics), started + done.astype(jnp.int32))
+
+
 class RandomizedEnv(gym.Wrapper):
     """A :class:`robustdrl.envs.PerturbableEnv` whose randomised parameters are redrawn at every reset.
 
@@ -202,4 +246,5 @@ class RandomizedEnv(gym.Wrapper):
             self.env.set_params(**self.current)
 
 
-__all__ = ["RandomizedEnv", "Randomization", "draw", "episode_key", "episode_key_from", "host_draw", "make_randomization"]
+__all__ = ["EpisodePhysics", "RandomizedEnv", "Randomization", "draw", "episode_key", "episode_key_from", "host_draw",
+           "make_randomization"]

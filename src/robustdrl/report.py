@@ -484,6 +484,13 @@ def _markdown_table(summary: pd.DataFrame) -> list[str]:
     return lines
 
 
+def _few_seeds_caveat(summary: pd.DataFrame) -> str:
+    if int(summary["seeds"].max()) == 1:
+        return "With 1 seed per row there is no CI and no comparison is resolved: the numbers are that seed's."
+    return (f"With {_seed_range(summary)} seeds per row these CIs are approximate (a percentile bootstrap over few "
+            "seeds tends to be too narrow); with fewer than 4 seeds the IQM is the plain mean.")
+
+
 def _seed_range(summary: pd.DataFrame) -> str:
     low, high = int(summary["seeds"].min()), int(summary["seeds"].max())
     return str(low) if low == high else f"{low}–{high}"
@@ -522,8 +529,7 @@ def _markdown(results_dir: Path, table: pd.DataFrame, summary: pd.DataFrame, bas
         "Every number is first computed per training seed (mean over that seed's episodes at each grid value: "
         "the return at the grid value closest to the nominal, the worst value over the grid, the mean over the grid), "
         f"then summarised over seeds as the IQM (interquartile mean) with a {CONFIDENCE:.0%} percentile-bootstrap CI "
-        f"over seeds ({N_RESAMPLES} resamples). With {_seed_range(summary)} seeds per row these CIs are approximate "
-        "(a percentile bootstrap over few seeds tends to be too narrow); with fewer than 4 seeds the IQM is the plain mean.",
+        f"over seeds ({N_RESAMPLES} resamples). {_few_seeds_caveat(summary)}",
         "",
         "## Does the penalty buy robustness?",
         "",

@@ -420,6 +420,22 @@ class Agent:
         such an agent predicts like the saved one; training it further starts from fresh critics)."""
         self.state = self.state.replace(**policy)
 
+    def _begin_learn(self, total_timesteps: Any, checkpoint_every: Any, progress_bar: bool,
+                     log_dir: str | Path | None) -> tuple[Any, Any, Any]:
+        """A ``learn`` call's arguments checked, then its loop state (resumed from a checkpoint
+        or fresh), TensorBoard writer and progress bar."""
+        if not isinstance(total_timesteps, int | np.integer) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
+            raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
+        check_checkpoint_every(checkpoint_every)
+        if self.env is None:
+            raise InvalidInputError("this agent has no env (loaded without one); pass env= to load() to train")
+        loop = self._take_resumed_loop(int(total_timesteps)) or self._start_loop(int(total_timesteps))
+        writer, bar = self._open_logging(loop.total_timesteps, progress_bar, log_dir)
+        return loop, writer, bar
+
+    def _start_loop(self, total_timesteps: int) -> Any:
+        raise NotImplementedError
+
     def _open_logging(self, total_timesteps: int, progress_bar: bool, log_dir: str | Path | None):
         """TensorBoard writer (``log_dir/tb``) and tqdm bar for a ``learn`` call; either may be None."""
         writer = bar = None
@@ -534,8 +550,10 @@ class OffPolicyAgent(Agent):
     def _action_spec(self) -> tuple[tuple[int, ...], Any]:
         raise NotImplementedError
 
-    def _behaviour_action(self, obs: np.ndarray, key: jax.Array, step: int, total_timesteps: int) -> np.ndarray:
-        """Behaviour-policy actions; the step's randomness is ``fold_in(key, step)``."""
+    def _behaviour_action(self, obs: np.ndarray, loop: OffPolicyLoop, key: jax.Array) -> np.ndarray:
+        """The behaviour policy's action for one observation (batch of 1) once past
+        ``learning_starts``: host randomness from ``loop.rng``, device randomness from
+        ``fold_in(key, step)``."""
         raise NotImplementedError
 
     def _random_action(self, rng: np.random.Generator, n_envs: int) -> np.ndarray:
@@ -545,12 +563,6 @@ class OffPolicyAgent(Agent):
         return float("nan")
 
     def _run_train_phase(self, buffer: ReplayBuffer, start_step: int, end_step: int) -> dict[str, Any]:
-        raise NotImplementedError
-
-    def _uses_epsilon_greedy(self) -> bool:
-        return False
-
-    def _greedy_behaviour_action(self, obs: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
     def learn(self, total_timesteps: int, progress_bar: bool = False, log_dir: str | Path | None = None,
@@ -569,15 +581,9 @@ class OffPolicyAgent(Agent):
             step's training phase), e.g. to evaluate a learning curve inside one ``learn`` call, so
             that schedules and the replay buffer are those of one uninterrupted run.
         """
-        if not isinstance(total_timesteps, int | np.integer) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
-            raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
         if callback is not None and (not isinstance(callback_every, int) or callback_every <= 0):
             raise InvalidInputError(f"callback_every must be an integer > 0 when a callback is given, got {callback_every!r}")
-        check_checkpoint_every(checkpoint_every)
-        if self.env is None:
-            raise InvalidInputError("this agent has no env (loaded without one); pass env= to load() to train")
-        loop = self._take_resumed_loop(int(total_timesteps)) or self._start_loop(int(total_timesteps))
-        writer, bar = self._open_logging(loop.total_timesteps, progress_bar, log_dir)
+        loop, writer, bar = self._begin_learn(total_timesteps, checkpoint_every, progress_bar, log_dir)
         if bar is not None:
             bar.update(self.num_timesteps - loop.start_step)
         act_key = jax.random.fold_in(jax.random.PRNGKey(self.seed), loop.start_step + 1)
@@ -632,15 +638,8 @@ class OffPolicyAgent(Agent):
         step = self.num_timesteps
         if step < self.config.learning_starts:
             action = self._random_action(loop.rng, 1)[0]
-        elif self._uses_epsilon_greedy():
-            # ε-greedy decided on the host: a random action costs no network call.
-            if loop.rng.random() < self._exploration(step - loop.start_step, loop.total_timesteps):
-                action = self._random_action(loop.rng, 1)[0]
-            else:
-                action = self._greedy_behaviour_action(loop.obs[None])[0]
         else:
-            # The agent derives the step's key from (act_key, step) inside its jitted policy call.
-            action = self._behaviour_action(loop.obs[None], act_key, step, loop.total_timesteps)[0]
+            action = self._behaviour_action(loop.obs[None], loop, act_key)[0]
         next_obs, reward, terminated, truncated, _ = self.env.step(self._env_action(action))
         for name, value in (("obs", loop.obs), ("action", action), ("reward", reward), ("next_obs", next_obs),
                             ("terminated", terminated), ("truncated", truncated)):

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,7 +53,8 @@ import optax
 from flax import struct
 from jax import Array
 
-from robustdrl.agents.base import Agent, CheckpointSchedule, check_checkpoint_every
+from robustdrl.agents.base import Agent, CheckpointSchedule
+from robustdrl.agents.program import RunProgram
 from robustdrl.configs import check_fields, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.networks import ACTIVATIONS, MLP
@@ -466,9 +468,51 @@ def update(state: PPOState, rollout: Rollout, learning_rate: Array | float, clip
     return state, metrics
 
 
-def schedule(initial: float, kind: str, progress_remaining: float) -> float:
-    """SB3's schedules: ``constant``, or ``linear`` from ``initial`` (progress 1) to 0 (progress 0)."""
-    return initial if kind == "constant" else initial * max(progress_remaining, 0.0)
+def _maximum(x: Any, floor: float) -> Any:
+    return max(x, floor) if isinstance(x, numbers.Real) else jnp.maximum(x, floor)
+
+
+def schedule(initial: float, kind: str, progress_remaining: float | Array) -> float | Array:
+    """SB3's schedules: ``constant``, or ``linear`` from ``initial`` (progress 1) to 0 (progress 0).
+    A Python progress gives a Python float (the host loop), a traced one a traced value."""
+    return initial if kind == "constant" else initial * _maximum(progress_remaining, 0.0)
+
+
+def schedules(config: PPOConfig, progress_remaining: float | Array) -> tuple[Any, Any]:
+    """The learning rate and the clip range ε (floored at 1e-8) of the update at ``progress_remaining``."""
+    lr = schedule(config.learning_rate, config.lr_schedule, progress_remaining)
+    clip = _maximum(schedule(config.clip_range, config.clip_schedule, progress_remaining), 1e-8)
+    return lr, clip
+
+
+def _namespace(x: Any) -> Any:
+    return jnp if isinstance(x, jax.Array) else np
+
+
+def policy_obs(stats: RunningStats, raw: Any, config: PPOConfig) -> Any:
+    """What the policy sees of raw observations: normalised by the running statistics when
+    ``normalize_obs`` (numpy on the host, jax under ``jit``)."""
+    return normalize(stats, raw, config.clip_obs) if config.normalize_obs else raw
+
+
+def observe(stats: RunningStats, returned_raw: Any, config: PPOConfig) -> RunningStats:
+    """SB3's VecNormalize: the statistics see the observations the vector env returns (the reset
+    observation where an episode ended); a final observation is normalised but not added."""
+    return running_stats_update(stats, returned_raw) if config.normalize_obs else stats
+
+
+def scale_rewards(return_stats: RunningStats, discounted: Any, rewards: Any, done: Any, config: PPOConfig
+                  ) -> tuple[Any, Any, RunningStats]:
+    """The rewards PPO learns from, and the updated discounted returns and their statistics: with
+    ``normalize_reward``, scaled by the running std of the discounted return (SB3's VecNormalize),
+    the discounted return restarting at 0 where an episode ended."""
+    if not config.normalize_reward:
+        return rewards, discounted, return_stats
+    xp = _namespace(rewards)
+    discounted = discounted * config.gamma + rewards
+    return_stats = running_stats_update(return_stats, discounted)
+    scaled = (rewards / xp.sqrt(return_stats.var + 1e-8)).clip(-config.clip_reward, config.clip_reward)
+    return scaled, xp.where(done, 0.0, discounted), return_stats
 
 
 @functools.lru_cache(maxsize=16)
@@ -495,6 +539,102 @@ def compiled_functions(config: PPOConfig, action_dim: int, continuous: bool) -> 
     # Host-side policy calls take only what they need (params, not the optimiser moments): a small
     # pytree keeps the per-step dispatch cost down.
     return jax.jit(behaviour), jax.jit(deterministic), jax.jit(whole_update, donate_argnums=0)
+
+
+# ----------------------------------------------------------------------------------------------
+# The run on a JAX-native env (the fast path drives it)
+# ----------------------------------------------------------------------------------------------
+
+
+def native_program(env: Any, config: PPOConfig, total_timesteps: int, episode_physics: Any) -> RunProgram:
+    """PPO's host loop on ``n_envs`` copies of JAX-native env ``env`` as a
+    :class:`~robustdrl.agents.program.RunProgram` of rollouts (one segment); α unused."""
+    n_envs, n_steps = config.n_envs, config.n_steps
+    n_rollouts = math.ceil(total_timesteps / (n_envs * n_steps))
+    continuous = not env.discrete
+    action_dim = env.action_dim if continuous else env.n_actions
+    reset_many = jax.vmap(env.reset, in_axes=(0, None))
+    env_step = _native_env_step(env, config, action_dim, continuous, reset_many, episode_physics)
+
+    def init_state(key, alpha_train, alpha_test):
+        return init(jax.random.split(key, 3)[0], (env.obs_dim,), action_dim, continuous, config)
+
+    def begin(state, key, alpha_train, alpha_test, physics):
+        _, env_key, loop_key = jax.random.split(key, 3)
+        env_states, raw_obs = reset_many(jax.random.split(env_key, n_envs), physics)
+        obs_stats = observe(state.obs_stats, raw_obs, config)  # the reset observations first, as on the host
+        zeros = jnp.zeros(n_envs, jnp.float32)
+        return (state, env_states, raw_obs, obs_stats, zeros, zeros, loop_key, episode_physics.first(key, n_envs))
+
+    def rollout(carry, index, physics):
+        state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn = carry
+        (_, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key, drawn), (batch, done, finished) = (
+            jax.lax.scan(lambda c, _: env_step(c, physics),
+                         (state.params, env_states, raw_obs, obs_stats, state.return_stats, discounted,
+                          episode_returns, key, drawn), None, length=n_steps))
+        lr, clip = schedules(config, 1.0 - (index + 1).astype(jnp.float32) * (n_envs * n_steps) / total_timesteps)
+        state = state.replace(obs_stats=obs_stats, return_stats=return_stats)
+        state, _ = update(state, batch, jnp.float32(lr), jnp.float32(clip), config=config, action_dim=action_dim,
+                          continuous=continuous)
+        episodes = done.sum()
+        mean_return = jnp.where(episodes > 0, (finished * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
+        return (state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn), (mean_return, episodes)
+
+    def advance(carry, indices, physics, train: bool):
+        return jax.lax.scan(lambda c, i: rollout(c, i, physics), carry, indices)
+
+    steps = (np.arange(n_rollouts) + 1) * n_envs * n_steps
+    return RunProgram(init_state, begin, advance, ((0, n_rollouts, True),), steps, n_envs * n_steps)
+
+
+def _native_env_step(env: Any, config: PPOConfig, action_dim: int, continuous: bool, reset_many: Any,
+                     episode_physics: Any):
+    """One step of the ``n_envs`` envs with the behaviour policy, as a ``lax.scan`` body: the
+    vector env's same-step autoreset, the running statistics, and the rollout's row."""
+    n_envs = config.n_envs
+    net = make_network(config, action_dim, continuous)
+    # With domain randomisation every env steps at its own episode's physics.
+    step_many = jax.vmap(env.step, in_axes=(0, 0, 0 if episode_physics.randomization else None))
+
+    def env_step(carry, physics):
+        params, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key, drawn = carry
+        key, sample_key, reset_key = jax.random.split(key, 3)
+        obs = policy_obs(obs_stats, raw_obs, config)
+        dist = net.apply(params, obs, method=ActorCritic.policy)
+        actions = sample(sample_key, dist, continuous)
+        log_probs = log_prob(dist, actions, continuous)
+        env_actions = jnp.clip(actions, env.action_low, env.action_high) if continuous else actions
+        next_states, next_raw, rewards, terminated, truncated = step_many(
+            env_states, env_actions, episode_physics.current(drawn, physics))
+        done = terminated | truncated
+        reset_states, reset_raw = reset_many(jax.random.split(reset_key, n_envs), physics)
+        env_states = jax.tree.map(lambda r, n: jnp.where(done.reshape(-1, *[1] * (n.ndim - 1)), r, n),
+                                  reset_states, next_states)
+        returned_raw = jnp.where(done[:, None], reset_raw, next_raw)  # what a Gymnasium vector env returns
+        obs_stats = observe(obs_stats, returned_raw, config)
+        train_rewards, discounted, return_stats = scale_rewards(return_stats, discounted, rewards, done, config)
+        finished = episode_returns + rewards
+        step = Rollout(obs=obs, actions=actions, log_probs=log_probs, rewards=train_rewards.astype(jnp.float32),
+                       terminated=terminated, truncated=truncated,
+                       next_obs=policy_obs(obs_stats, next_raw, config))  # the true successor (final obs at an end)
+        carry = (params, env_states, returned_raw, obs_stats, return_stats, discounted,
+                 jnp.where(done, 0.0, finished), key, episode_physics.after(drawn, done))
+        return carry, (step, done, finished)
+
+    return env_step
+
+
+def native_policy(env: Any, config: PPOConfig):
+    """(state, one observation) -> the deterministic action (mode or mean), clipped to the box."""
+    continuous = not env.discrete
+    action_dim = env.action_dim if continuous else env.n_actions
+
+    def proximal(state, obs):
+        action = act(state, obs[None], jax.random.PRNGKey(0), explore=False, config=config,
+                     action_dim=action_dim, continuous=continuous)[0][0]
+        return jnp.clip(action, env.action_low, env.action_high) if continuous else action
+
+    return proximal
 
 
 # ----------------------------------------------------------------------------------------------
@@ -611,13 +751,7 @@ class PPO(Agent):
         Calling ``learn`` again continues the same episodes; schedules restart from their initial
         value for every call (they run over that call's ``total_timesteps``).
         """
-        if not isinstance(total_timesteps, int | np.integer) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
-            raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
-        check_checkpoint_every(checkpoint_every)
-        if self.env is None:
-            raise InvalidInputError("this agent has no env (loaded without one); pass env= to load() to train")
-        loop = self._take_resumed_loop(int(total_timesteps)) or self._start_loop(int(total_timesteps))
-        writer, bar = self._open_logging(loop.total_timesteps, progress_bar, log_dir)
+        loop, writer, bar = self._begin_learn(total_timesteps, checkpoint_every, progress_bar, log_dir)
         buffers = self._rollout_buffers()
         checkpoints = CheckpointSchedule(loop.start_step, checkpoint_every if log_dir is not None else None,
                                          self.num_timesteps)
@@ -653,8 +787,8 @@ class PPO(Agent):
         # before every update, so the state — and a checkpoint — always holds the current ones.
         obs_stats = jax.tree.map(lambda x: np.asarray(x, np.float64), self.state.obs_stats)
         return_stats = jax.tree.map(lambda x: np.asarray(x, np.float64), self.state.return_stats)
-        if self._reset_pending and self.config.normalize_obs:
-            obs_stats = running_stats_update(obs_stats, self._raw_obs.astype(np.float64))
+        if self._reset_pending:
+            obs_stats = observe(obs_stats, self._raw_obs.astype(np.float64), self.config)
         self._reset_pending = False
         key = jax.random.fold_in(self.state.key, 0x5EED)
         return PPOLoop(self.num_timesteps, total_timesteps, key, obs_stats, return_stats)
@@ -673,9 +807,7 @@ class PPO(Agent):
         }
 
     def _policy_obs(self, loop: PPOLoop, raw: np.ndarray) -> np.ndarray:
-        if not self.config.normalize_obs:
-            return raw
-        return normalize(loop.obs_stats, raw, self.config.clip_obs).astype(np.float32)
+        return policy_obs(loop.obs_stats, raw, self.config).astype(np.float32)
 
     def _collect_rollout(self, loop: PPOLoop, buffers: dict[str, np.ndarray], writer: Any, started: float) -> Rollout:
         """``n_steps`` steps of the ``n_envs`` envs with the behaviour policy, into ``buffers``."""
@@ -693,11 +825,9 @@ class PPO(Agent):
             if done.any():
                 for i in np.flatnonzero(info["_final_obs"]):
                     true_next_raw[i] = info["final_obs"][i]
-            if config.normalize_obs:
-                # SB3's VecNormalize: stats see the returned obs (reset obs for ended episodes);
-                # the final obs is normalised with them but not added.
-                loop.obs_stats = running_stats_update(loop.obs_stats, raw_next.astype(np.float64))
-            buffers["rewards"][t] = self._training_rewards(loop, rewards, done)
+            loop.obs_stats = observe(loop.obs_stats, raw_next.astype(np.float64), config)
+            buffers["rewards"][t], self._discounted_returns, loop.return_stats = scale_rewards(
+                loop.return_stats, self._discounted_returns, rewards, done, config)
             buffers["obs"][t] = obs
             buffers["actions"][t] = actions
             buffers["log_probs"][t] = np.asarray(log_probs)
@@ -709,18 +839,6 @@ class PPO(Agent):
             self._log_episodes(loop, rewards, done, writer, started)
         self._raw_obs = raw_next
         return Rollout(**buffers)
-
-    def _training_rewards(self, loop: PPOLoop, rewards: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """The rewards PPO learns from: scaled by the running std of the discounted return, as
-        SB3's VecNormalize, when ``normalize_reward``."""
-        config = self.config
-        if not config.normalize_reward:
-            return rewards
-        self._discounted_returns = self._discounted_returns * config.gamma + rewards
-        loop.return_stats = running_stats_update(loop.return_stats, self._discounted_returns)
-        scaled = (rewards / np.sqrt(loop.return_stats.var + 1e-8)).clip(-config.clip_reward, config.clip_reward)
-        self._discounted_returns[done] = 0.0
-        return scaled
 
     def _log_episodes(self, loop: PPOLoop, rewards: np.ndarray, done: np.ndarray, writer: Any, started: float) -> None:
         self._episode_returns += rewards
@@ -744,13 +862,11 @@ class PPO(Agent):
     def _update_on(self, loop: PPOLoop, rollout: Rollout, writer: Any) -> None:
         """One PPO update on the rollout, at the schedules' values for the steps collected so far."""
         config = self.config
-        progress_remaining = 1.0 - (self.num_timesteps - loop.start_step) / loop.total_timesteps
-        lr = schedule(config.learning_rate, config.lr_schedule, progress_remaining)
-        clip = schedule(config.clip_range, config.clip_schedule, progress_remaining)
+        lr, clip = schedules(config, 1.0 - (self.num_timesteps - loop.start_step) / loop.total_timesteps)
         stats = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), (loop.obs_stats, loop.return_stats))
         self.last_rollout = rollout  # numpy buffers, overwritten by the next rollout; for inspection
         state = self.state.replace(obs_stats=stats[0], return_stats=stats[1])
-        self.state, metrics = self._update(state, rollout, jnp.float32(lr), jnp.float32(max(clip, 1e-8)))
+        self.state, metrics = self._update(state, rollout, jnp.float32(lr), jnp.float32(clip))
         loop.last_metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
         if writer is not None:
             for k, v in loop.last_metrics.items():
@@ -818,5 +934,6 @@ class PPO(Agent):
 __all__ = [
     "CONFIGS", "PPO", "ActorCritic", "Minibatch", "PPOConfig", "PPOState", "Rollout", "RunningStats", "act",
     "clipped_surrogate", "entropy", "gae", "init", "log_prob", "normalize", "ppo_loss", "running_stats_init",
-    "running_stats_update", "schedule", "update", "compiled_functions",
+    "native_policy", "native_program", "observe", "policy_obs", "running_stats_update", "scale_rewards", "schedule",
+    "schedules", "update", "compiled_functions",
 ]

@@ -28,6 +28,7 @@ updated every ``target_update_interval`` *env steps* with Polyak coefficient ``t
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,7 +40,8 @@ import optax
 from flax import struct
 from jax import Array
 
-from robustdrl.agents.base import OffPolicyAgent
+from robustdrl.agents.base import OffPolicyAgent, OffPolicyLoop
+from robustdrl.agents.program import OffPolicyPieces, RunProgram, off_policy_program
 from robustdrl.configs import check_fields, check_penalize, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.losses import quantile_huber_loss
@@ -316,10 +318,55 @@ def train_phase(state: QRDQNState, buffer: ReplayBuffer, n_target_updates: Array
 
 def epsilon_schedule(step: int | Array, total_timesteps: int, config: QRDQNConfig):
     """Linear ε from ``exploration_initial_eps`` to ``exploration_final_eps`` over the first
-    ``exploration_fraction`` of training, constant afterwards (SB3's schedule)."""
+    ``exploration_fraction`` of training, constant afterwards (SB3's schedule).
+
+    A Python step gives a Python float (the host loop calls this every env step, where a jnp call
+    would cost more than the step itself); a traced step gives a traced value (the fast path)."""
     horizon = max(config.exploration_fraction * total_timesteps, 1.0)
-    progress = jnp.minimum(step / horizon, 1.0)
+    progress = min(step / horizon, 1.0) if isinstance(step, numbers.Real) else jnp.minimum(step / horizon, 1.0)
     return config.exploration_initial_eps + progress * (config.exploration_final_eps - config.exploration_initial_eps)
+
+
+def target_updates_in(start_step: int | Array, end_step: int | Array, config: QRDQNConfig) -> int | Array:
+    """Number of target-update events (every ``target_update_interval`` env steps) at env steps
+    in ``(start_step, end_step]``: those a training phase over that span performs."""
+    interval = config.target_update_interval
+    return end_step // interval - start_step // interval
+
+
+# ----------------------------------------------------------------------------------------------
+# The run on a JAX-native env (the fast path drives it)
+# ----------------------------------------------------------------------------------------------
+
+
+def native_program(env: Any, config: QRDQNConfig, total_timesteps: int, episode_physics: Any) -> RunProgram:
+    """QR-DQN's run on JAX-native env ``env`` as a :class:`~robustdrl.agents.program.RunProgram`:
+    random actions before ``learning_starts``, then ε-greedy on ξ_α with the train α (Eq. 6)."""
+    n_actions = env.n_actions
+
+    def init_state(key, alpha_train, alpha_test):
+        state = init(key, (env.obs_dim,), n_actions, config)
+        return state.replace(risk=RiskParams(alpha_train=alpha_train, alpha_test=alpha_test))
+
+    def behaviour(state, obs, key, step):
+        epsilon = jnp.where(step < config.learning_starts, 1.0, epsilon_schedule(step, total_timesteps, config))
+        return act(state, obs[None], key, explore=True, epsilon=epsilon, config=config, n_actions=n_actions)[0]
+
+    def train(state, buffer, start, end):
+        n_target = target_updates_in(start, end, config)
+        state, _ = train_phase(state, buffer, n_target.astype(jnp.int32), n_updates=config.updates_per_phase,
+                               config=config, n_actions=n_actions)
+        return state
+
+    pieces = OffPolicyPieces(init_state, behaviour, train, lambda a: a, (), jnp.int32, config.train_freq,
+                             config.learning_starts, config.buffer_size)
+    return off_policy_program(env, pieces, total_timesteps, episode_physics)
+
+
+def native_policy(env: Any, config: QRDQNConfig):
+    """(state, one observation) -> the greedy action on ξ_α with the test α (Eq. 6)."""
+    net = make_network(config, env.n_actions)
+    return lambda state, obs: greedy_action(net.apply(state.params, obs[None]), state.risk.alpha_test, config.risk)[0]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -390,17 +437,13 @@ class QRDQN(OffPolicyAgent):
     # -- hooks used by the shared off-policy host loop -------------------------------------------
 
     def _exploration(self, step: int, total_timesteps: int) -> float:
-        # The same schedule as `epsilon_schedule`, in plain Python: this runs every env step, and a
-        # jnp call per step costs more than the env step itself.
-        config = self.config
-        progress = min(step / max(config.exploration_fraction * total_timesteps, 1.0), 1.0)
-        return config.exploration_initial_eps + progress * (config.exploration_final_eps - config.exploration_initial_eps)
+        return epsilon_schedule(step, total_timesteps, self.config)
 
-    def _uses_epsilon_greedy(self) -> bool:
-        return True
-
-    def _greedy_behaviour_action(self, obs: np.ndarray) -> np.ndarray:
-        # ε = 0: the greedy part of the behaviour policy, ranking actions by ξ_α with the train α.
+    def _behaviour_action(self, obs: np.ndarray, loop: OffPolicyLoop, key: Array) -> np.ndarray:
+        # ε-greedy decided on the host: a random action costs no network call. The greedy action
+        # ranks actions by ξ_α with the train α.
+        if loop.rng.random() < self._exploration(self.num_timesteps - loop.start_step, loop.total_timesteps):
+            return self._random_action(loop.rng, 1)
         return np.asarray(self._greedy(self.state.params, self.state.risk.alpha_train, obs))
 
     def _random_action(self, rng: np.random.Generator, n_envs: int) -> np.ndarray:
@@ -409,13 +452,8 @@ class QRDQN(OffPolicyAgent):
     def _policy_action(self, obs: np.ndarray) -> np.ndarray:
         return np.asarray(self._greedy(self.state.params, self.state.risk.alpha_test, obs))
 
-    def _target_updates_in(self, start_step: int, end_step: int) -> int:
-        """Number of target-update events at env steps in (start_step, end_step]."""
-        k = self.config.target_update_interval
-        return end_step // k - start_step // k
-
     def _run_train_phase(self, buffer: ReplayBuffer, start_step: int, end_step: int) -> dict[str, float]:
-        n_target = jnp.int32(self._target_updates_in(start_step, end_step))
+        n_target = jnp.int32(target_updates_in(start_step, end_step, self.config))
         self.state, metrics = self._train_phase(self.state, buffer, n_target)
         return metrics
 
@@ -427,5 +465,6 @@ class QRDQN(OffPolicyAgent):
 
 __all__ = [
     "CONFIGS", "QRDQN", "QRDQNConfig", "QRDQNState", "RiskParams", "act", "epsilon_schedule", "greedy_action",
-    "init", "loss_fn", "risk_params", "td_target", "train_phase", "update", "update_target",
+    "init", "loss_fn", "native_policy", "native_program", "risk_params", "target_updates_in", "td_target",
+    "train_phase", "update", "update_target",
 ]

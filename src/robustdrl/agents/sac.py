@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from robustdrl.agents import soft_actor_critic
+from robustdrl.agents.program import RunProgram
 from robustdrl.agents.soft_actor_critic import (
     CriticHead,
     SoftActorCriticAgent,
@@ -81,6 +83,14 @@ def sac_head() -> SACHead:
     return SACHead(n_quantiles=1, n_keep=1)
 
 
+def native_program(env: Any, config: SACConfig, total_timesteps: int, episode_physics: Any) -> RunProgram:
+    """SAC's run on a JAX-native env (the fast path): the soft actor-critic loop with the SAC head."""
+    return soft_actor_critic.native_program(env, config, sac_head(), total_timesteps, episode_physics)
+
+
+native_policy = soft_actor_critic.native_policy
+
+
 class SAC(SoftActorCriticAgent):
     """SAC with a learned temperature, in Stable-Baselines3's shape.
 
@@ -117,4 +127,4 @@ class SAC(SoftActorCriticAgent):
         return sac_head()
 
 
-__all__ = ["CONFIGS", "SAC", "SACConfig", "SACHead", "sac_head"]
+__all__ = ["CONFIGS", "SAC", "SACConfig", "SACHead", "native_policy", "native_program", "sac_head"]

@@ -37,7 +37,8 @@ import optax
 from flax import struct
 from jax import Array
 
-from robustdrl.agents.base import OffPolicyAgent
+from robustdrl.agents.base import OffPolicyAgent, OffPolicyLoop
+from robustdrl.agents.program import OffPolicyPieces, RunProgram, off_policy_program
 from robustdrl.configs import check_fields, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.networks import ACTIVATIONS, CriticEnsemble, SquashedGaussianActor, sample_squashed
@@ -322,14 +323,64 @@ def train_phase(state: SoftActorCriticState, buffer: ReplayBuffer, progress_rema
     return state, jax.tree.map(jnp.mean, metrics)
 
 
+def progress_remaining(step: int | Array, start_step: int, total_timesteps: int) -> float | Array:
+    """SB3's ``progress_remaining`` after env step ``step`` of a call that began at ``start_step``
+    and runs ``total_timesteps`` steps: 1 at the start, 0 at the end (the linear schedule's factor)."""
+    return 1.0 - (step - start_step) / total_timesteps
+
+
+def scale_to_box(action: Any, low: Any, high: Any) -> Any:
+    """[−1, 1] → [low, high], as SB3's ``unscale_action`` (numpy or jax arrays)."""
+    return low + 0.5 * (action + 1.0) * (high - low)
+
+
+# ----------------------------------------------------------------------------------------------
+# The run on a JAX-native env (the fast path drives it)
+# ----------------------------------------------------------------------------------------------
+
+
+def native_program(env: Any, config: SoftActorCriticConfig, head: CriticHead, total_timesteps: int,
+                   episode_physics: Any) -> RunProgram:
+    """The soft actor-critic run with critic head ``head`` on JAX-native env ``env``: uniform
+    actions in [−1, 1] before ``learning_starts``, then samples of π_φ; stored in [−1, 1] and
+    rescaled to the env's box for the step, as on the host."""
+    action_dim = env.action_dim
+    low, high = float(env.action_low), float(env.action_high)
+
+    def init_state(key, alpha_train, alpha_test):
+        return init(key, env.obs_dim, action_dim, config, head, alpha=alpha_train)
+
+    def behaviour(state, obs, key, step):
+        random_key, sample_key = jax.random.split(key)
+        uniform = jax.random.uniform(random_key, (action_dim,), jnp.float32, -1.0, 1.0)
+        sampled = sample_action(state.actor_params, obs[None], sample_key, config=config, action_dim=action_dim)[0][0]
+        return jnp.where(step < config.learning_starts, uniform, sampled)
+
+    def train(state, buffer, start, end):
+        progress = progress_remaining(end, 0, total_timesteps)
+        state, _ = train_phase(state, buffer, progress, n_updates=config.updates_per_phase, config=config,
+                               head=head, action_dim=action_dim)
+        return state
+
+    pieces = OffPolicyPieces(init_state, behaviour, train, lambda a: scale_to_box(a, low, high), (action_dim,),
+                             jnp.float32, config.train_freq, config.learning_starts, config.buffer_size)
+    return off_policy_program(env, pieces, total_timesteps, episode_physics)
+
+
+def native_policy(env: Any, config: SoftActorCriticConfig):
+    """(state, one observation) -> the deterministic action tanh(μ_φ(s)) in the env's box."""
+    low, high = float(env.action_low), float(env.action_high)
+
+    def policy(state, obs):
+        action = deterministic_action(state.actor_params, obs[None], config=config, action_dim=env.action_dim)[0]
+        return scale_to_box(action, low, high)
+
+    return policy
+
+
 # ----------------------------------------------------------------------------------------------
 # User API
 # ----------------------------------------------------------------------------------------------
-
-
-def scale_to_box(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """[−1, 1] → [low, high], as SB3's ``unscale_action``."""
-    return low + 0.5 * (action + 1.0) * (high - low)
 
 
 class SoftActorCriticAgent(OffPolicyAgent):
@@ -390,8 +441,9 @@ class SoftActorCriticAgent(OffPolicyAgent):
 
     # -- hooks used by the shared off-policy host loop -------------------------------------------
 
-    def _behaviour_action(self, obs: np.ndarray, key: Array, step: int, total_timesteps: int) -> np.ndarray:
-        return np.asarray(self._sample(self.state.actor_params, obs, key, step))
+    def _behaviour_action(self, obs: np.ndarray, loop: OffPolicyLoop, key: Array) -> np.ndarray:
+        # The step's key is derived from (key, step) inside the jitted sampler.
+        return np.asarray(self._sample(self.state.actor_params, obs, key, self.num_timesteps))
 
     def _random_action(self, rng: np.random.Generator, n_envs: int) -> np.ndarray:
         return rng.uniform(-1.0, 1.0, size=(n_envs, self.action_dim)).astype(np.float32)
@@ -410,7 +462,7 @@ class SoftActorCriticAgent(OffPolicyAgent):
 
     def _progress_remaining(self, step: int) -> np.float32:
         start, total = getattr(self, "_learn_span", (0, max(step, 1)))
-        return np.float32(1.0 - (step - start) / total)
+        return np.float32(progress_remaining(step, start, total))
 
     def temperature(self) -> float:
         """The current entropy temperature η."""
@@ -430,6 +482,7 @@ def partial_kw(fn, **kwargs):
 __all__ = [
     "LR_SCHEDULES", "PAPER_ENV_FAMILIES", "CriticHead", "SoftActorCriticAgent", "SoftActorCriticConfig",
     "SoftActorCriticState", "actor_loss_fn", "apply_adam", "critic_loss_fn", "critic_targets", "default_config_for",
-    "deterministic_action", "init", "learning_rate", "make_actor", "make_critic", "make_optimizer", "partial_kw",
-    "sample_action", "scale_to_box", "target_entropy", "temperature_loss_fn", "train_phase", "update",
+    "deterministic_action", "init", "learning_rate", "make_actor", "make_critic", "make_optimizer", "native_policy",
+    "native_program", "partial_kw", "progress_remaining", "sample_action", "scale_to_box", "target_entropy",
+    "temperature_loss_fn", "train_phase", "update",
 ]

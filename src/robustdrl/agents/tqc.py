@@ -36,6 +36,7 @@ import numpy as np
 from jax import Array
 
 from robustdrl.agents import soft_actor_critic
+from robustdrl.agents.program import RunProgram
 from robustdrl.agents.soft_actor_critic import (
     SoftActorCriticAgent,
     SoftActorCriticConfig,
@@ -209,6 +210,14 @@ def tqc_head(config: TQCConfig) -> TQCHead:
 CriticHead = TQCHead
 
 
+def native_program(env: Any, config: TQCConfig, total_timesteps: int, episode_physics: Any) -> RunProgram:
+    """TQC's run on a JAX-native env (the fast path): the soft actor-critic loop with the TQC head."""
+    return soft_actor_critic.native_program(env, config, tqc_head(config), total_timesteps, episode_physics)
+
+
+native_policy = soft_actor_critic.native_policy
+
+
 # ----------------------------------------------------------------------------------------------
 # User API
 # ----------------------------------------------------------------------------------------------
@@ -272,4 +281,4 @@ class TQC(SoftActorCriticAgent):
 
 
 __all__ = ["CONFIGS", "PAPER_ALPHAS", "TQC", "TQCConfig", "TQCHead", "pairwise_quantile_huber", "tqc_head",
-           "truncated_atoms"]
+           "native_policy", "native_program", "truncated_atoms"]

@@ -60,6 +60,7 @@ import dataclasses
 import json
 import numbers
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -369,13 +370,36 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
     env, TQC with ``penalize: test``) is refused here, before any cell trains.
     Raises :class:`InvalidInputError` naming the file and the key.
     """
+    file = find_experiment(path)
+    check = _Checker(str(path) if Path(path).is_file() else str(file))
+    top = check.mapping(_read_yaml(check, file), "", TOP_KEYS, required=("envs", "seeds", "evaluation", "algos"))
+    name, description, envs, seeds, steps, checkpoint_every = _read_header(check, top, file)
+    evaluation = _read_evaluation(check, top)
+    tier = "quick" if _check_tier_flags(quick, tier) else tier
+    tiers = _read_tiers(check, top)
+    reduction = _chosen_tier(check, tiers, tier)
+    algos = [_algo_entry(check, entry, f"algos[{i}]", seeds, steps)
+             for i, entry in enumerate(check.items(top["algos"], "algos", "algorithm entries"))]
+    _check_envs(check, envs, algos, evaluation, tiers)
+    _check_distinct_cells(check, envs, algos, evaluation)
+    if tier is not None:
+        algos = _tier_algos(check, envs, algos, reduction, tier)
+        evaluation = dataclasses.replace(evaluation, values=reduction.get("values") or evaluation.values,
+                             episodes=reduction.get("episodes") or evaluation.episodes)
+    experiment = Experiment(name, description, tuple(envs), tuple(algos), evaluation, check.source, tier == "quick",
+                            tier, reduction.get("description", ""), checkpoint_every)
+    ids = [c.cell_id for c in experiment.cells()]
+    if len(set(ids)) != len(ids):
+        check.fail(_tier_key(tier), "makes two algos entries give the same cells; give them distinct labels")
+    return experiment
+
+
+def _read_yaml(check: _Checker, file: Path) -> Any:
+    """The file's YAML document (safe loader: plain data, nothing constructed)."""
     import yaml
 
-    file = find_experiment(path)
-    source = str(path) if Path(path).is_file() else str(file)
-    check = _Checker(source)
     try:
-        raw = yaml.safe_load(file.read_text(encoding="utf-8"))
+        return yaml.safe_load(file.read_text(encoding="utf-8"))
     except (ValueError, RecursionError) as exc:  # an over-long integer literal; nesting too deep
         check.fail("", f"is not valid YAML ({exc.__class__.__name__}: {show(str(exc), 80)})")
     except yaml.YAMLError as exc:
@@ -384,8 +408,10 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
         check.fail("", f"is not valid YAML{where} ({getattr(exc, 'problem', None) or exc.__class__.__name__})")
     except (OSError, UnicodeDecodeError) as exc:
         check.fail("", f"cannot be read ({exc.__class__.__name__}: {exc})")
-    top = check.mapping(raw, "", TOP_KEYS, required=("envs", "seeds", "evaluation", "algos"))
 
+
+def _read_header(check: _Checker, top: dict[str, Any], file: Path) -> tuple:
+    """name, description, envs, seeds, steps (None: each config's own) and checkpoint_every."""
     name = check.string(top.get("name", file.stem), "name")
     if _ID_UNSAFE.search(name):
         check.fail("name", f"may hold only letters, digits, '.', '_' and '-'; got {name!r}")
@@ -397,95 +423,109 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
     seeds = check.seeds(top["seeds"], "seeds")
     steps = check.integer(top["steps"], "steps", 1) if "steps" in top else None
     checkpoint_every = check.integer(top.get("checkpoint_every", DEFAULT_CHECKPOINT_EVERY), "checkpoint_every", 1)
+    return name, description, envs, seeds, steps, checkpoint_every
 
+
+def _read_evaluation(check: _Checker, top: dict[str, Any]) -> EvaluationSpec:
+    """The ``evaluation:`` section (the full grid; a tier may shorten it)."""
     ev = check.mapping(top["evaluation"], "evaluation", EVALUATION_KEYS, required=("param", "values"))
-    param = check.string(ev["param"], "evaluation.param")
-    values = check.values(ev["values"], "evaluation.values")
-    episodes = check.integer(ev.get("episodes", 20), "evaluation.episodes", 1)
-    eval_seed = check.integer(ev.get("seed", 0), "evaluation.seed", 0, SEED_LIMIT)
-    extras = _set_and_search(check, ev)
+    return EvaluationSpec(check.string(ev["param"], "evaluation.param"), check.values(ev["values"], "evaluation.values"),
+                          check.integer(ev.get("episodes", 20), "evaluation.episodes", 1),
+                          check.integer(ev.get("seed", 0), "evaluation.seed", 0, SEED_LIMIT), **_set_and_search(check, ev))
 
+
+def _check_tier_flags(quick: bool, tier: str | None) -> bool:
+    """Whether the quick tier is asked for; ``quick`` with another tier is refused."""
     if quick and tier not in (None, "quick"):
         raise InvalidInputError(f"--quick and --tier {tier} are exclusive: --quick is the tier 'quick'")
-    tier = "quick" if quick else tier
-    tiers = _read_tiers(check, top)
-    if tier is not None and tier not in tiers:
+    return quick
+
+
+def _tier_key(tier: str | None) -> str:
+    return "quick" if tier == "quick" else f"tiers.{tier}"
+
+
+def _chosen_tier(check: _Checker, tiers: dict[str, dict[str, Any]], tier: str | None) -> dict[str, Any]:
+    """The reduction of the tier asked for ({} for the full experiment); an unknown tier is refused."""
+    if tier is None:
+        return {}
+    if tier not in tiers:
         if tier == "quick":
             check.fail("quick", "--quick needs a quick: section in the file (allowed keys: " + ", ".join(QUICK_KEYS) + ")")
         allowed = ", ".join(sorted(tiers)) or "none (the file has no tiers: section)"
         check.fail("tiers", f"has no tier {tier!r}; allowed: {allowed}")
-    reduction = tiers.get(tier, {}) if tier is not None else {}
-    q_values = reduction.get("values")
+    return tiers[tier]
 
-    algos = [_algo_entry(check, entry, f"algos[{i}]", seeds, steps)
-             for i, entry in enumerate(check.items(top["algos"], "algos", "algorithm entries"))]
 
-    # Envs and the evaluation grid (full and quick) against each env's parameter space.
+def _check_envs(check: _Checker, envs: list[str], algos: list[AlgoSpec], evaluation: EvaluationSpec,
+                tiers: dict[str, dict[str, Any]]) -> None:
+    """Each env is built once: the grids (full and every tier's) fit its parameter space, every
+    algos entry's agent can be built on it, and the uncertainty set (if any) exists there."""
     from robustdrl.envs import make_env
 
+    grids = [("evaluation.values", evaluation.values)] + [
+        (f"{_tier_key(name)}.values", t["values"]) for name, t in tiers.items() if "values" in t]
     for i, env_id in enumerate(envs):
         try:
             env = make_env(env_id)
         except InvalidInputError as exc:
             check.fail(f"envs[{i}]", str(exc))
         try:
-            grids = [("evaluation.values", values)] + [
-                ("quick.values" if name == "quick" else f"tiers.{name}.values", t["values"])
-                for name, t in tiers.items() if "values" in t]
             for key, grid in grids:
-                if not env.family.specs:
-                    check.fail(f"envs[{i}]", f"{env_id} has no perturbable parameters to evaluate on")
-                if env.family.spec(param) is None:
-                    try:
-                        env.family.validate({param: 1.0}, env_id)
-                    except InvalidInputError as exc:
-                        check.fail("evaluation.param", str(exc))
-                for j, value in enumerate(grid):
-                    try:
-                        env.family.validate({param: value}, env_id)
-                    except InvalidInputError as exc:
-                        check.fail(f"{key}[{j}]", str(exc))
+                _check_grid(check, env, env_id, f"envs[{i}]", evaluation.param, key, grid)
             for j, spec in enumerate(algos):
                 _check_agent(check, spec, f"algos[{j}]", env_id, env)
-            if extras:
-                _check_set(check, extras, env_id, env)
+            if evaluation.set_name is not None:
+                _check_set(check, evaluation, env_id, env)
         finally:
             env.close()
 
-    full_evaluation = EvaluationSpec(param, values, episodes, eval_seed, **extras)
+
+def _check_grid(check: _Checker, env: Any, env_id: str, env_key: str, param: str, key: str, grid: Sequence[float]) -> None:
+    if not env.family.specs:
+        check.fail(env_key, f"{env_id} has no perturbable parameters to evaluate on")
+    if env.family.spec(param) is None:
+        try:
+            env.family.validate({param: 1.0}, env_id)
+        except InvalidInputError as exc:
+            check.fail("evaluation.param", str(exc))
+    for j, value in enumerate(grid):
+        try:
+            env.family.validate({param: value}, env_id)
+        except InvalidInputError as exc:
+            check.fail(f"{key}[{j}]", str(exc))
+
+
+def _check_distinct_cells(check: _Checker, envs: list[str], algos: list[AlgoSpec], evaluation: EvaluationSpec) -> None:
+    """No two algos entries give the same cell id."""
     seen: dict[str, int] = {}
     for env_id in envs:
         for j, spec in enumerate(algos):
-            for cell in _entry_cells(env_id, spec, full_evaluation):
+            for cell in _entry_cells(env_id, spec, evaluation):
                 if cell.cell_id in seen:
                     check.fail(f"algos[{j}]", f"gives cell {cell.cell_id} a second time (also from algos[{seen[cell.cell_id]}]); "
                                "give one of the two entries a distinct label:")
                 seen[cell.cell_id] = j
-    if tier is not None:
-        algos = [_tier_entry(a, reduction) for a in algos]
-        algos = [a for a in algos if a is not None]
-        where = "quick" if tier == "quick" else f"tiers.{tier}"
-        if not algos:
-            check.fail(where, "leaves no cell to run (its alpha/penalize lists match no algos entry)")
-        if reduction.get("configs"):
-            for env_id in envs:
-                env = make_env(env_id)
-                try:
-                    for spec in algos:
-                        _check_agent(check, spec, f"{where}.configs ({spec.algo})", env_id, env)
-                finally:
-                    env.close()
-        values = q_values or values
-        episodes = reduction.get("episodes") or episodes
-    evaluation = EvaluationSpec(param, values, episodes, eval_seed, **extras)
-    experiment = Experiment(name, description, tuple(envs), tuple(algos), evaluation, source, tier == "quick",
-                            tier, reduction.get("description", ""), checkpoint_every)
-    ids = [c.cell_id for c in experiment.cells()]
-    if len(set(ids)) != len(ids):
-        check.fail("quick" if tier == "quick" else f"tiers.{tier}",
-                   "makes two algos entries give the same cells; give them distinct labels")
 
-    return experiment
+
+def _tier_algos(check: _Checker, envs: list[str], algos: list[AlgoSpec], reduction: dict[str, Any],
+                tier: str) -> list[AlgoSpec]:
+    """The algos entries the tier keeps, with its configs and steps; its configs checked on every env."""
+    from robustdrl.envs import make_env
+
+    kept = [a for a in (_tier_entry(a, reduction) for a in algos) if a is not None]
+    where = _tier_key(tier)
+    if not kept:
+        check.fail(where, "leaves no cell to run (its alpha/penalize lists match no algos entry)")
+    if reduction.get("configs"):
+        for env_id in envs:
+            env = make_env(env_id)
+            try:
+                for spec in kept:
+                    _check_agent(check, spec, f"{where}.configs ({spec.algo})", env_id, env)
+            finally:
+                env.close()
+    return kept
 
 
 def _set_and_search(check: _Checker, ev: dict[str, Any]) -> dict[str, Any]:
@@ -506,19 +546,19 @@ def _set_and_search(check: _Checker, ev: dict[str, Any]) -> dict[str, Any]:
     return extras
 
 
-def _check_set(check: _Checker, extras: dict[str, Any], env_id: str, env: Any) -> None:
+def _check_set(check: _Checker, evaluation: EvaluationSpec, env_id: str, env: Any) -> None:
     """The set exists for the env, its bounds are valid there, and the search budget is enough."""
     from robustdrl.envs.params import get_uncertainty_set
     from robustdrl.search import plan_budget
 
     try:
-        chosen = get_uncertainty_set(extras["set_name"], env_id)
+        chosen = get_uncertainty_set(evaluation.set_name, env_id)
         chosen.check(env.family, env_id)
     except InvalidInputError as exc:
         check.fail("evaluation.set", str(exc))
-    if extras.get("search_budget") is not None:
+    if evaluation.search_budget is not None:
         try:
-            plan_budget(extras["search_budget"], len(chosen.bounds), extras["search_episodes"])
+            plan_budget(evaluation.search_budget, len(chosen.bounds), evaluation.search_episodes)
         except InvalidInputError as exc:
             check.fail("evaluation.search.budget", str(exc))
 

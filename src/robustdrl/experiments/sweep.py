@@ -459,20 +459,7 @@ def run_sweep(
     ``cells/<id>/error.txt``, never raised. Bad input raises :class:`InvalidInputError` before
     anything is written.
     """
-    if backend not in BACKENDS:
-        raise InvalidInputError(f"--backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if workers is None:
-        workers = min(2, cores)
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InvalidInputError(f"--workers must be an integer >= 1, got {workers!r}")
-    if address is not None and backend != "ray":
-        raise InvalidInputError("--address is for --backend ray")
-    if backend == "ray":
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise InvalidInputError("--backend ray needs Ray: pip install 'robustdrl[ray]'") from None
+    workers = _check_backend(backend, workers, address)
     if not isinstance(experiment, Experiment):
         experiment = load_experiment(experiment, quick=quick, tier=tier)
     selected = select_cells(experiment, only)
@@ -490,49 +477,81 @@ def run_sweep(
         _prepare_out(experiment, out)
         cells_dir = out / "cells"
         _discard_incomplete(experiment, cells_dir)
-        cells = experiment.cells()
-        finished = {c.cell_id for c in cells if is_complete(cells_dir / c.cell_id)}
-        units = [u for u in build_units(selected, experiment.checkpoint_every) if any(c["cell_id"] not in finished for c in u["cells"])]
-        # Seed-major order (stable): a sweep stopped part-way has whole seeds of every variant
-        # rather than every seed of the first variants. Units are independent, so the order
-        # changes no cell's numbers.
-        units.sort(key=_unit_order)
-        todo = sum(1 for u in units for c in u["cells"] if c["cell_id"] not in finished)
-        summary = SweepSummary(out, len(cells), len(finished), 0)
-
-        bar = None
-        if progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=todo, desc=f"sweep {experiment.name}", unit="cell", file=sys.stderr,
-                       dynamic_ncols=True, smoothing=0.0)
-        if units:
-            runner = (run_local(units, cells_dir, workers) if backend == "local"
-                      else run_ray(units, cells_dir, workers, address))
-            try:
-                with signals.stop_on_signals():
-                    _collect_statuses(runner, summary, bar, on_unit, lambda: rebuild_results(experiment, out))
-            except signals.Interrupted as exc:
-                # Workers stopped (checkpointing on SIGTERM); finished cells stay, nothing half-written.
-                if bar is not None:
-                    bar.close()
-                _remove_staging(cells_dir)
-                rebuild_results(experiment, out)
-                write_failures(out, summary.failures)
-                exc.checkpoint = exc.checkpoint or (cells_dir if exc.signum == signal.SIGTERM else None)
-                raise
-            except Exception:
-                # The backend itself broke (not a cell): keep what finished, say what happened.
-                if bar is not None:
-                    bar.close()
-                rebuild_results(experiment, out)
-                raise RuntimeError(f"the {backend} backend failed:\n{traceback.format_exc()}") from None
-        if bar is not None:
-            bar.close()
+        units, summary, todo = _plan(experiment, out, selected)
+        bar = _sweep_bar(progress, todo, experiment.name)
+        try:
+            if units:
+                runner = (run_local(units, cells_dir, workers) if backend == "local"
+                          else run_ray(units, cells_dir, workers, address))
+                _run_units(runner, experiment, out, summary, bar, on_unit, backend)
+        finally:
+            if bar is not None:
+                bar.close()
         summary.rows = rebuild_results(experiment, out)
         write_failures(out, summary.failures)
         summary.seconds = time.perf_counter() - started
     return summary
 
+
+def _check_backend(backend: str, workers: int | None, address: str | None) -> int:
+    """The number of workers (default min(2, usable cores)); a bad backend, worker count or address is refused."""
+    if backend not in BACKENDS:
+        raise InvalidInputError(f"--backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if workers is None:
+        workers = min(2, cores)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InvalidInputError(f"--workers must be an integer >= 1, got {workers!r}")
+    if address is not None and backend != "ray":
+        raise InvalidInputError("--address is for --backend ray")
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise InvalidInputError("--backend ray needs Ray: pip install 'robustdrl[ray]'") from None
+    return workers
+
+
+def _plan(experiment: Experiment, out: Path, selected: list[Cell]) -> tuple[list[dict[str, Any]], SweepSummary, int]:
+    """The units still to run (those with an unfinished selected cell), seed-major, the summary so
+    far and the number of cells to run."""
+    cells_dir = out / "cells"
+    cells = experiment.cells()
+    finished = {c.cell_id for c in cells if is_complete(cells_dir / c.cell_id)}
+    units = [u for u in build_units(selected, experiment.checkpoint_every) if any(c["cell_id"] not in finished for c in u["cells"])]
+    # Seed-major order (stable): a sweep stopped part-way has whole seeds of every variant
+    # rather than every seed of the first variants. Units are independent, so the order
+    # changes no cell's numbers.
+    units.sort(key=_unit_order)
+    todo = sum(1 for u in units for c in u["cells"] if c["cell_id"] not in finished)
+    return units, SweepSummary(out, len(cells), len(finished), 0), todo
+
+
+def _sweep_bar(progress: bool, todo: int, name: str) -> Any:
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=todo, desc=f"sweep {name}", unit="cell", file=sys.stderr, dynamic_ncols=True, smoothing=0.0)
+
+
+def _run_units(runner: Iterator[list[dict[str, Any]]], experiment: Experiment, out: Path, summary: SweepSummary,
+               bar: Any, on_unit: Callable[[list[dict[str, Any]]], None] | None, backend: str) -> None:
+    """Collect the units' statuses as they finish. On a signal, the workers have stopped
+    (checkpointing on SIGTERM): finished cells stay, nothing half-written is left, and the
+    interruption goes on up. A broken backend (not a cell) keeps what finished and says what happened."""
+    cells_dir = out / "cells"
+    try:
+        with signals.stop_on_signals():
+            _collect_statuses(runner, summary, bar, on_unit, lambda: rebuild_results(experiment, out))
+    except signals.Interrupted as exc:
+        _remove_staging(cells_dir)
+        rebuild_results(experiment, out)
+        write_failures(out, summary.failures)
+        exc.checkpoint = exc.checkpoint or (cells_dir if exc.signum == signal.SIGTERM else None)
+        raise
+    except Exception:
+        rebuild_results(experiment, out)
+        raise RuntimeError(f"the {backend} backend failed:\n{traceback.format_exc()}") from None
 
 __all__ = ["BACKENDS", "SweepSummary", "build_units", "pending_cells", "select_cells", "rebuild_results", "run_local", "run_ray", "run_sweep"]

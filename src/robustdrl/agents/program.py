@@ -1,0 +1,123 @@
+"""A training run as pure functions over a JAX-native env, for the fast path to jit, vmap and drive.
+
+Each algorithm file defines its run once, from its own step functions: QR-DQN, TQC and SAC give
+:class:`OffPolicyPieces` (initial state, behaviour action, training phase, action rescaling) to the
+one off-policy loop :func:`off_policy_program`; PPO builds its rollout loop in
+:func:`robustdrl.agents.ppo.native_program`. Both are :class:`RunProgram` values, which
+:func:`robustdrl.fastpath.train_many` compiles, vmaps over agents and runs in chunks. The host
+loops (:meth:`robustdrl.agents.base.OffPolicyAgent.learn`, :meth:`robustdrl.agents.ppo.PPO.learn`)
+call the same step functions on Gymnasium envs.
+
+Off-policy schedule, as the host loop: ``train_freq`` env steps, then (once past
+``learning_starts``) ``gradient_steps`` updates; random actions before ``learning_starts``.
+Transitions collected after the last training phase cannot influence the agent, so a run of T
+steps collects ``(T // train_freq) * train_freq`` of them.
+
+``env`` is a :class:`robustdrl.envs.native.NativeEnv` and ``episode_physics`` a
+:class:`robustdrl.randomize.EpisodePhysics` (the training physics of each episode).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from robustdrl.errors import InvalidInputError
+from robustdrl.replay import Transition, replay_add, replay_init
+
+
+@dataclass(frozen=True)
+class RunProgram:
+    """One agent's run as pure functions, for ``train_many`` to jit, vmap and drive in chunks.
+
+    ``init(key, α_train, α_test) -> state``; ``begin(state, key, α_train, α_test, physics) -> carry``
+    (the loop's whole state: agent, replay or envs, keys); ``advance(carry, indices, physics, train)
+    -> (carry, (mean_return, episodes))`` runs the phases (rollouts for PPO) ``indices``; the run is
+    ``begin`` then ``advance`` over each segment ``(first, end, train)`` in turn, so running a
+    segment in several chunks computes the same numbers. ``steps``: the env step ending each phase.
+    """
+
+    init: Callable[..., Any]
+    begin: Callable[..., Any]
+    advance: Callable[..., Any]
+    segments: tuple[tuple[int, int, bool], ...]
+    steps: np.ndarray
+    steps_per_phase: int
+
+
+@dataclass(frozen=True)
+class OffPolicyPieces:
+    """What the shared off-policy loop needs from one algorithm (all pure functions)."""
+
+    init: Callable[[jax.Array, jax.Array, jax.Array], Any]  # (key, α_train, α_test) -> state
+    behaviour: Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]  # (state, obs, key, step) -> stored action
+    train: Callable[[Any, Any, jax.Array, jax.Array], Any]  # (state, buffer, phase start, phase end) -> state
+    to_env: Callable[[jax.Array], jax.Array]  # stored action -> env action
+    action_shape: tuple[int, ...]
+    action_dtype: Any
+    train_freq: int
+    learning_starts: int
+    buffer_size: int
+
+
+def off_policy_program(env: Any, pieces: OffPolicyPieces, total_timesteps: int, episode_physics: Any) -> RunProgram:
+    """The off-policy loop of one agent: a warm segment of phases without training, then phases
+    of ``train_freq`` env steps each followed by a training phase."""
+    freq = pieces.train_freq
+    n_phases = total_timesteps // freq
+    if n_phases < 1:
+        raise InvalidInputError(f"total_timesteps {total_timesteps} is less than one train_freq ({freq})")
+    # Phase p (1-based) ends at env step p·freq; it trains iff p·freq > learning_starts.
+    warm_phases = min(pieces.learning_starts // freq, n_phases)
+    capacity = min(pieces.buffer_size, n_phases * freq)
+
+    def init(key, alpha_train, alpha_test):
+        return pieces.init(jax.random.split(key, 3)[0], alpha_train, alpha_test)
+
+    def begin(state, key, alpha_train, alpha_test, physics):
+        _, env_key, loop_key = jax.random.split(key, 3)
+        buffer = replay_init(capacity, (env.obs_dim,), pieces.action_shape, pieces.action_dtype)
+        env_state, obs = env.reset(env_key, physics)
+        return (state, buffer, env_state, obs, jnp.float32(0.0), loop_key, episode_physics.first(key))
+
+    def env_step(carry, physics):
+        state, env_state, obs, episode_return, key, step, drawn = carry
+        key, act_key, reset_key = jax.random.split(key, 3)
+        action = pieces.behaviour(state, obs, act_key, step)
+        next_state, next_obs, reward, terminated, truncated = env.step(
+            env_state, pieces.to_env(action), episode_physics.current(drawn, physics))
+        done = terminated | truncated
+        transition = Transition(obs, action, reward, next_obs, terminated, truncated)
+        reset_state, reset_obs = env.reset(reset_key, physics)
+        env_state = jax.tree.map(lambda r, n: jnp.where(done, r, n), reset_state, next_state)
+        finished_return = episode_return + reward
+        carry = (state, env_state, jnp.where(done, reset_obs, next_obs),
+                 jnp.where(done, 0.0, finished_return), key, step + 1, episode_physics.after(drawn, done))
+        return carry, (transition, done, finished_return)
+
+    def phase(carry, phase_index, physics, train: bool):
+        state, buffer, env_state, obs, episode_return, key, drawn = carry
+        start = phase_index * freq
+        (state, env_state, obs, episode_return, key, _, drawn), (transitions, done, returns) = jax.lax.scan(
+            lambda c, _: env_step(c, physics), (state, env_state, obs, episode_return, key, start, drawn), None,
+            length=freq)
+        buffer = replay_add(buffer, transitions)
+        if train:
+            state = pieces.train(state, buffer, start, start + freq)
+        episodes = done.sum()
+        mean_return = jnp.where(episodes > 0, (returns * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
+        return (state, buffer, env_state, obs, episode_return, key, drawn), (mean_return, episodes)
+
+    def advance(carry, indices, physics, train: bool):
+        return jax.lax.scan(lambda c, i: phase(c, i, physics, train), carry, indices)
+
+    steps = (np.arange(n_phases) + 1) * freq
+    return RunProgram(init, begin, advance, ((0, warm_phases, False), (warm_phases, n_phases, True)), steps, freq)
+
+
+__all__ = ["OffPolicyPieces", "RunProgram", "off_policy_program"]

@@ -56,12 +56,14 @@ nav:
       - Acrobot: results/acrobot.md
       - Hopper: results/hopper.md
       - Walker2d: results/walker2d.md
+      - HalfCheetah: results/halfcheetah.md
       - Uncertainty sets: results/uncertainty_sets.md
       - "Uncertainty sets: worst cases": results/uncertainty_sets/worst_cases.md
       - CartPole report: results/cartpole_report.md
       - Acrobot report: results/acrobot_report.md
       - Hopper report: results/hopper_report.md
       - Walker2d report: results/walker2d_report.md
+      - HalfCheetah report: results/halfcheetah_report.md
   - Pretrained models: pretrained.md
   - Benchmarks: benchmarks.md
   - API reference:

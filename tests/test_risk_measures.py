@@ -368,3 +368,12 @@ def test_cli_resume_names_a_measure_mismatch():
     assert _checkpoint_mismatch(wanted, there, 100) == "--risk mean_std there, cvar asked"
     same = {"run": dict(wanted), "loop": {"total_timesteps": 100}}
     assert _checkpoint_mismatch(wanted, same, 100) == ""
+
+
+def test_an_unknown_risk_measure_is_named_shortly_in_one_line():
+    from robustdrl.risk import risk_measure
+
+    with pytest.raises(InvalidInputError) as info:
+        risk_measure("1" * 5000)
+    message = str(info.value)
+    assert "\n" not in message and len(message) < 200 and "allowed: cpw, cvar, mean_std, power, wang" in message

@@ -197,7 +197,7 @@ def risk_measure(name: str) -> RiskMeasure:
     try:
         return RISK_MEASURES[name]
     except (KeyError, TypeError):
-        raise InvalidInputError(f"unknown risk measure {name!r}; allowed: {', '.join(sorted(RISK_MEASURES))}") from None
+        raise InvalidInputError(f"unknown risk measure {show(name)}; allowed: {', '.join(sorted(RISK_MEASURES))}") from None
 
 
 def check_risk_param(name: str, param: object) -> float:

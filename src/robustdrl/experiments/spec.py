@@ -631,7 +631,7 @@ def _read_risk(check: _Checker, entry: dict[str, Any], key: str, uses_risk: bool
         check.fail(f"{key}.risk", f"{entry['algo']} has no distributional critic and no risk measure; remove the key")
     risk = check.string(entry["risk"], f"{key}.risk")
     if risk not in RISK_MEASURES:
-        check.fail(f"{key}.risk", f"unknown risk measure {risk!r}; allowed: {', '.join(sorted(RISK_MEASURES))}")
+        check.fail(f"{key}.risk", f"unknown risk measure {show(risk)}; allowed: {', '.join(sorted(RISK_MEASURES))}")
     return risk
 
 

@@ -54,6 +54,7 @@ nav:
   - Results:
       - CartPole: results/cartpole.md
       - Acrobot: results/acrobot.md
+      - CartPole risk measures: results/cartpole_measures.md
       - Hopper: results/hopper.md
       - Walker2d: results/walker2d.md
       - HalfCheetah: results/halfcheetah.md
@@ -61,6 +62,7 @@ nav:
       - "Uncertainty sets: worst cases": results/uncertainty_sets/worst_cases.md
       - CartPole report: results/cartpole_report.md
       - Acrobot report: results/acrobot_report.md
+      - CartPole risk-measures report: results/cartpole_measures_report.md
       - Hopper report: results/hopper_report.md
       - Walker2d report: results/walker2d_report.md
       - HalfCheetah report: results/halfcheetah_report.md

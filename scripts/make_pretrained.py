@@ -16,6 +16,7 @@ table of nominal returns in docs/pretrained.md.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import gzip
 import json
 import sys
@@ -37,26 +38,35 @@ from robustdrl.pretrained import (
     export_policy,
     load_pretrained,
 )
+from robustdrl.risk import DEFAULT_RISK, risk_label
 from robustdrl.runs import MODEL_FILE
 
 
 def model_name(cell: dict) -> str:
-    """``qrdqn-a{α}[-{penalize}]-s{seed}``, ``tqc-a{α}-s{seed}``, or ``{algo}-s{seed}`` for the
-    algorithms without a return distribution (PPO, SAC)."""
+    """``qrdqn-a{α}[-{penalize}][-dr]-s{seed}``, ``tqc-a{α}-s{seed}``, or ``{algo}-s{seed}`` for the
+    algorithms without a return distribution (PPO, SAC). A risk measure other than mean − α·std
+    takes the place of ``a{α}`` as its name and parameter (``qrdqn-cvar0.25-s0``); ``-dr`` marks
+    training under domain randomisation."""
     seed = f"s{cell['seed']}"
-    if cell["algo"] == "tqc":
-        return f"tqc-a{float(cell['alpha']):g}-{seed}"
-    if cell["algo"] != "qrdqn":
-        return f"{cell['algo']}-{seed}"
-    alpha = f"a{float(cell['alpha']):g}"
-    penalize = "" if cell["penalize"] == "both" else f"-{cell['penalize']}"
-    return f"qrdqn-{alpha}{penalize}-{seed}"
+    randomized = "-dr" if cell.get("randomize") else ""
+    if cell["algo"] not in ("qrdqn", "tqc"):
+        return f"{cell['algo']}{randomized}-{seed}"
+    risk = cell.get("risk", DEFAULT_RISK)
+    measure = f"a{float(cell['alpha']):g}" if risk == DEFAULT_RISK else f"{risk}{float(cell['alpha']):g}"
+    penalize = "" if cell["algo"] == "tqc" or cell["penalize"] == "both" else f"-{cell['penalize']}"
+    return f"{cell['algo']}-{measure}{penalize}{randomized}-{seed}"
+
+
+def selected(cell_id: str, patterns: list[str]) -> bool:
+    return not patterns or any(fnmatch.fnmatchcase(cell_id, p) for p in patterns)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("sweeps", nargs="+", type=Path)
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--cells", action="append", default=[], metavar="GLOB",
+                        help="ship only the cells whose id matches (repeatable); the other shipped models stay")
     args = parser.parse_args(argv)
     out = data_dir()  # load_pretrained checks each model from where users will load it
     out.mkdir(parents=True, exist_ok=True)
@@ -78,13 +88,14 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             cell = json.loads((cell_dir / CELL_FILE).read_text())
             name = model_name(cell)
-            if not (cell_dir / MODEL_FILE).is_file():
+            if not selected(cell["cell_id"], args.cells) or not (cell_dir / MODEL_FILE).is_file():
                 if f"{experiment}/{name}" not in shipped_before:
-                    print(f"{experiment}/{name}: no trained model in {cell_dir} and none shipped; skipped", flush=True)
+                    if selected(cell["cell_id"], args.cells):
+                        print(f"{experiment}/{name}: no trained model in {cell_dir} and none shipped; skipped", flush=True)
                     continue
                 index["models"][f"{experiment}/{name}"] = shipped_before[f"{experiment}/{name}"]
                 robustness.append(shipped_rows[shipped_rows["model"] == name])
-                print(f"{experiment}/{name}: kept the shipped model (no trained model in the cell folder)", flush=True)
+                print(f"{experiment}/{name}: kept the shipped model", flush=True)
                 continue
             agent = Agent.load(cell_dir)
             sha = export_policy(agent, folder / f"{name}.safetensors")
@@ -117,21 +128,25 @@ def main(argv: list[str] | None = None) -> int:
             rows = pd.concat(robustness, ignore_index=True)
             runs.atomic_write_bytes(folder / ROBUSTNESS_FILE, gzip.compress(rows.to_csv(index=False).encode(), mtime=0))
 
-    # docs/pretrained.md's table: one row per (experiment, algo, α, penalize), the seeds' nominal returns in order.
-    groups: dict[tuple, list[str]] = {}
-    for key, entry in sorted(index["models"].items(), key=lambda kv: (kv[0].split("/")[0], kv[1]["run"]["algo"],
-                                                                      kv[1]["run"]["penalize"], kv[1]["run"]["alpha"],
-                                                                      kv[1]["run"]["seed"])):
-        run = entry["run"]
-        group = (key.split("/")[0], run["algo"], run["alpha"] if run["algo"] in ("qrdqn", "tqc") else "–", run["penalize"])
-        groups.setdefault(group, []).append(f"{entry['nominal']['mean']:.1f}")
-    print("\n| experiment | algo | α | penalize | models | nominal return per seed (20 episodes) |")
+    # docs/pretrained.md's table: one row per model name less its seed, the seeds' nominal returns in order.
+    groups: dict[str, list[tuple[int, str, dict]]] = {}
+    for key, entry in index["models"].items():
+        groups.setdefault(key.rsplit("-s", 1)[0], []).append((entry["run"]["seed"], key, entry))
+    print("\n| experiment | algo | α / risk | penalize | models | nominal return per seed (20 episodes) |")
     print("|---|---|---|---|---|---|")
-    for (experiment, algo, alpha, penalize), values in groups.items():
-        first = [k for k, v in index["models"].items() if k.startswith(experiment + "/") and v["run"]["algo"] == algo
-                 and (algo not in ("qrdqn", "tqc") or (v["run"]["alpha"] == alpha and v["run"]["penalize"] == penalize))]
-        pattern = sorted(first)[0].rsplit("-s", 1)[0] + "-s{seed}"
-        print(f"| {experiment} | {algo} | {alpha} | {penalize} | `pretrained:{pattern}` | {' · '.join(values)} |")
+    for pattern, members in sorted(groups.items()):
+        run = members[0][2]["run"]
+        values = " · ".join(f"{e['nominal']['mean']:.1f}" for _, _, e in sorted(members, key=lambda m: m[0]))
+        measure = "–"
+        if run["algo"] in ("qrdqn", "tqc"):
+            risk = run["config"].get("risk", DEFAULT_RISK)
+            measure = f"{run['alpha']:g}" if risk == DEFAULT_RISK else risk_label(risk, run["alpha"])
+        if run.get("randomize"):
+            measure += ", randomised " + ", ".join(
+                f"{k}={v[0]:g}:{v[1]:g}" if isinstance(v, list) else f"{k}∈{{{', '.join(f'{x:g}' for x in v['values'])}}}"
+                for k, v in run["randomize"].items())
+        print(f"| {pattern.split('/')[0]} | {run['algo']} | {measure} | {run['penalize']} "
+              f"| `pretrained:{pattern}-s{{seed}}` | {values} |")
     return 0
 
 

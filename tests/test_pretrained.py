@@ -25,11 +25,13 @@ NAMES = list_pretrained()
 
 
 def representatives() -> list[str]:
-    """One model per (experiment, algo, penalize): cheap enough for the default suite."""
+    """One model per (experiment, algo, penalize, risk measure, randomisation): cheap enough for the
+    default suite."""
     seen, chosen = set(), []
     for name in NAMES:
         run_info = pretrained_info(name)["run"]
-        key = (name.split("/")[0], run_info["algo"], run_info["penalize"])
+        key = (name.split("/")[0], run_info["algo"], run_info["penalize"],
+               run_info["config"].get("risk"), str(run_info.get("randomize")))
         if key not in seen:
             seen.add(key)
             chosen.append(name)
@@ -54,6 +56,16 @@ def test_the_index_lists_models_of_the_paper_experiments():
     assert {r["algo"] for r in cartpole} == {"qrdqn", "ppo"}
     assert {r["penalize"] for r in cartpole if r["algo"] == "qrdqn"} == {"both", "train", "test"}
     assert sorted({r["seed"] for r in cartpole}) == [0, 1, 2, 3, 4]
+
+
+def test_the_risk_measure_models_carry_their_measure_and_training_physics():
+    cvar = load(PREFIX + "cartpole_measures/qrdqn-cvar0.25-s0")
+    assert (cvar.config.risk, cvar.alpha) == ("cvar", 0.25)
+    wang = load(PREFIX + "cartpole_measures/qrdqn-wang-0.75-s0")
+    assert (wang.config.risk, wang.alpha) == ("wang", -0.75)
+    randomized = pretrained_info("cartpole_measures/qrdqn-a0-dr-s0")["run"]
+    assert randomized["randomize"] == {"pole_length": [0.5, 2.0]}
+    assert randomized["alpha"] == 0.0 and randomized["config"].get("risk", "mean_std") == "mean_std"
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -55,6 +55,7 @@ nav:
       - CartPole: results/cartpole.md
       - Acrobot: results/acrobot.md
       - CartPole risk measures: results/cartpole_measures.md
+      - Acrobot risk measures: results/acrobot_measures.md
       - Hopper: results/hopper.md
       - Walker2d: results/walker2d.md
       - HalfCheetah: results/halfcheetah.md
@@ -63,6 +64,7 @@ nav:
       - CartPole report: results/cartpole_report.md
       - Acrobot report: results/acrobot_report.md
       - CartPole risk-measures report: results/cartpole_measures_report.md
+      - Acrobot risk-measures report: results/acrobot_measures_report.md
       - Hopper report: results/hopper_report.md
       - Walker2d report: results/walker2d_report.md
       - HalfCheetah report: results/halfcheetah_report.md

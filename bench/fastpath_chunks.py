@@ -2,8 +2,9 @@
 
     python bench/fastpath_chunks.py [--agents 5] [--steps 50000] [--repeats 3]
 
-``train_many`` runs its compiled program in chunks of about ``CHUNK_AGENT_STEPS`` agent-steps so
-that Python regains control between them (progress bar, checkpoints, SIGINT/SIGTERM). This script
+``train_many`` runs its compiled program in chunks (the first of ``CHUNK_AGENT_STEPS`` agent-steps,
+then about ``CHUNK_SECONDS`` each) so that Python regains control between them (progress bar,
+checkpoints, SIGINT/SIGTERM). This script
 trains the same QR-DQN CartPole group both ways in one process, alternating (one-shot, chunked,
 one-shot, ...), single-threaded XLA pinned to one core, and prints the median time of a whole
 ``train_many`` call (compilation included, as a user meets it) and the ratio; it also checks that
@@ -59,11 +60,9 @@ def main() -> None:
     left, right = flatten_pytree(results[False].states), flatten_pytree(results[True].states)
     same = all(np.array_equal(left[k], right[k]) for k in left)
     one, chunk = statistics.median(times[False]), statistics.median(times[True])
-    phases = max(2, fastpath._chunk_phases(fastpath._make_run("qrdqn", fastpath.make_native("CartPole-v1"),
-                                                       results[True].config, args.steps), args.agents))
     print(f"QR-DQN CartPole, {args.agents} agents x {args.steps} steps, {args.repeats} runs each (median):")
     print(f"  one compiled program : {one:7.2f} s   {sorted(round(t, 2) for t in times[False])}")
-    print(f"  chunks of {phases} phases : {chunk:7.2f} s   {sorted(round(t, 2) for t in times[True])}")
+    print(f"  chunks of ~{fastpath.CHUNK_SECONDS:g} s       : {chunk:7.2f} s   {sorted(round(t, 2) for t in times[True])}")
     print(f"  chunked / one-shot   : {chunk / one:7.3f}   same weights: {same}")
 
 

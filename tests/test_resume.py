@@ -5,6 +5,7 @@ a sweep; a corrupted checkpoint is refused, never silently replaced by a fresh s
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import os
 import signal
@@ -236,10 +237,21 @@ def test_fast_path_chunked_and_resumed_runs_equal_the_one_shot_run(case, tmp_pat
         patch.setattr(fastpath, "_run_in_chunks", one_shot)
         reference = fastpath.train_many(algo, env, config, **kwargs)
     monkeypatch.setattr(fastpath, "CHUNK_AGENT_STEPS", 1)  # one phase (rollout) per call: the most chunks
+    monkeypatch.setattr(fastpath, "CHUNK_SECONDS", 0.0)
     chunked = fastpath.train_many(algo, env, config, **kwargs)
-    for name, left in flatten_pytree(reference.states).items():
-        np.testing.assert_array_equal(left, flatten_pytree(chunked.states)[name], err_msg=name)
-    np.testing.assert_array_equal(reference.curve_returns, chunked.curve_returns)
+    sizes = itertools.cycle([2, 1, 3])
+
+    def varying(sizer, train, phases, seconds):  # chunks of every size through the one program
+        sizer.phases = next(sizes)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(fastpath._ChunkSizer, "observe", varying)
+        mixed = fastpath.train_many(algo, env, config, **kwargs)
+    for other in (chunked, mixed):
+        for name, left in flatten_pytree(reference.states).items():
+            np.testing.assert_array_equal(left, flatten_pytree(other.states)[name], err_msg=name)
+        np.testing.assert_array_equal(reference.curve_returns, other.curve_returns)
+        np.testing.assert_array_equal(reference.curve_episodes, other.curve_episodes)
     path = tmp_path / CHECKPOINT_FILE
     original, written = fastpath._write_fast_checkpoint, []
 

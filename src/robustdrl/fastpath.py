@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import itertools
 import json
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,9 +47,12 @@ FAST_ALGOS = ("qrdqn", "tqc", "sac", "ppo")
 # ``train_many`` and ``train --backend jax``; auto keeps their host loops so that the shipped
 # experiments' PPO cells (docs/results, pretrained models) are what ``reproduce`` recomputes.
 AUTO_FAST_ALGOS = ("qrdqn",)
-# Agent-steps per compiled chunk (agents vmapped together x env steps): small enough that control
-# comes back to Python within about a second on a CPU, large enough that the calls cost nothing.
+# The first chunk's agent-steps (agents vmapped together x env steps): small enough that control
+# comes back to Python within about a second on any device. Later chunks are sized from the time
+# the previous one took, to about CHUNK_SECONDS each: long enough that the calls cost nothing,
+# short enough that a signal is answered at once. The sizes never change the numbers.
 CHUNK_AGENT_STEPS = 1024
+CHUNK_SECONDS = 0.5
 
 
 @dataclass
@@ -177,8 +181,9 @@ def train_many(
       randomize: domain randomisation (:mod:`robustdrl.randomize`): the physics of each episode
         drawn inside the compiled program, with the same draws as the host loop's for each seed.
 
-    The program runs in chunks of about :data:`CHUNK_AGENT_STEPS` agent-steps, so that control
-    comes back to Python between them (the progress bar, checkpoints, and SIGINT/SIGTERM within
+    The program runs in chunks of about :data:`CHUNK_SECONDS` each (the first of
+    :data:`CHUNK_AGENT_STEPS` agent-steps), one compiled program for every chunk size, so that
+    control comes back to Python between them (the progress bar, checkpoints, and SIGINT/SIGTERM within
     :func:`robustdrl.signals.stop_on_signals`); chunking does not change the numbers.
     """
     if not isinstance(total_timesteps, int) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
@@ -269,6 +274,24 @@ def _vmapped_advance(program: RunProgram):
     return jax.vmap(program.advance, in_axes=(0, None, None, None))
 
 
+def _vmapped_chunk(program: RunProgram, capacity: int):
+    """``chunk(carry, first, count, physics, train)``: phases ``first .. first + count - 1`` of every
+    agent, ``count`` a traced value (at most ``capacity``), so that one compiled program serves
+    every chunk size. The curves come back padded to ``capacity`` phases."""
+
+    def chunk(carry, first, count, physics, train: bool):
+        def body(i, state):
+            carry, curve = state
+            carry, point = program.phase(carry, first + i, physics, train)
+            return carry, jax.tree.map(lambda column, value: column.at[i].set(value), curve, point)
+
+        shapes = jax.eval_shape(lambda c: program.phase(c, first, physics, train)[1], carry)
+        curve = jax.tree.map(lambda shape: jnp.zeros((capacity, *shape.shape), shape.dtype), shapes)
+        return jax.lax.fori_loop(0, count, body, (carry, curve))
+
+    return jax.vmap(chunk, in_axes=(0, None, None, None, None))
+
+
 def _one_shot_program(program: RunProgram):
     """A whole group's run, every segment, as one compiled program: the reference that the chunked
     driver is tested (same numbers) and benchmarked (same speed) against."""
@@ -292,27 +315,31 @@ def _check_checkpoint_every(checkpoint_every: Any, program: RunProgram) -> int:
     return max(1, checkpoint_every // program.steps_per_phase)
 
 
-def _chunks(program: RunProgram, chunk: int, start: int = 0) -> list[tuple[int, int, bool]]:
-    """The phases from ``start`` on as ``(first, end, train)`` chunks: each segment cut into chunks
-    of ``chunk`` phases from its first, a remainder of one phase joined to the chunk before it. A
-    chunk is never a one-phase scan inside a longer segment: XLA removes a loop of one iteration
-    and fuses its body with what surrounds it, which changes the float rounding (the one-shot
-    program runs each segment as one scan)."""
-    chunk = max(2, chunk)
-    chunks = []
+class _ChunkSizer:
+    """Phases per chunk: ``CHUNK_AGENT_STEPS`` worth at first, then scaled so that a chunk takes
+    about ``CHUNK_SECONDS`` (at most 4x more per step; the chunk that compiles is not counted)."""
+
+    def __init__(self, program: RunProgram, agents: int) -> None:
+        self.phases = max(1, CHUNK_AGENT_STEPS // (agents * program.steps_per_phase))
+        self.compiled: set[bool] = set()
+
+    def observe(self, train: bool, phases: int, seconds: float) -> None:
+        if train not in self.compiled:
+            self.compiled.add(train)
+            return
+        wanted = int(phases * CHUNK_SECONDS / max(seconds, 1e-6))
+        self.phases = max(1, min(4 * self.phases, wanted))
+
+
+def _chunk_bounds(program: RunProgram, start: int, sizer: _ChunkSizer):
+    """``(first, end, train)`` chunks over the phases from ``start`` on, sized by ``sizer`` as the
+    run goes; never across a segment's end."""
     for first, end, train in program.segments:
-        bounds = list(range(first, end, chunk)) + [end]
-        if len(bounds) > 2 and bounds[-1] - bounds[-2] == 1:
-            del bounds[-2]
-        chunks += [(lo, hi, train) for lo, hi in itertools.pairwise(bounds) if hi > start]
-    if chunks and chunks[0][0] < start:  # a checkpoint taken elsewhere than on this grid
-        lo, hi, train = chunks[0]
-        chunks[0] = (start, hi, train)
-    return chunks
-
-
-def _chunk_phases(program: RunProgram, agents: int) -> int:
-    return max(1, CHUNK_AGENT_STEPS // (agents * program.steps_per_phase))
+        low = max(first, start)
+        while low < end:
+            high = min(end, low + sizer.phases)
+            yield low, high, train
+            low = high
 
 
 @dataclass
@@ -341,8 +368,9 @@ def _run_in_chunks(program: RunProgram, inputs: tuple, physics: Any, groups: lis
     progress bar, a checkpoint every ``checkpoint.every`` phases (an existing checkpoint of the
     same run is resumed), and :func:`robustdrl.signals.check` (on SIGTERM, a checkpoint first)."""
     start = jax.jit(_vmapped_start(program))
+    capacity = max(end - first for first, end, _ in program.segments)
     # The carry (replay buffer included) is donated: a chunk updates it in place instead of copying.
-    advance = jax.jit(_vmapped_advance(program), static_argnums=3, donate_argnums=0)
+    chunk = jax.jit(_vmapped_chunk(program, capacity), static_argnums=4, donate_argnums=0)
     outputs, position = [], None
     if checkpoint is not None and checkpoint.path.exists():
         shapes = [jax.eval_shape(start, *(x[g] for x in inputs), physics) for g in groups]
@@ -356,12 +384,15 @@ def _run_in_chunks(program: RunProgram, inputs: tuple, physics: Any, groups: lis
             carry, curves, next_phase = start(*(x[group] for x in inputs), physics), [], 0
         written = next_phase
         size = len(range(*group.indices(len(inputs[0]))))
-        for lo, hi, train in _chunks(program, _chunk_phases(program, size), next_phase):
-            carry, curve = advance(carry, jnp.arange(lo, hi), physics, train)
-            curves.append(curve)
+        sizer = _ChunkSizer(program, size)
+        for lo, hi, train in _chunk_bounds(program, next_phase, sizer):
+            began = time.perf_counter()
+            carry, curve = chunk(carry, np.int32(lo), np.int32(hi - lo), physics, train)
             # Wait for the chunk: dispatched asynchronously, every chunk would be queued at once and
             # a signal answered only when the whole run had finished.
             jax.block_until_ready(curve)
+            sizer.observe(train, hi - lo, time.perf_counter() - began)
+            curves.append(jax.tree.map(lambda column, n=hi - lo: column[:, :n], curve))
             if bar is not None:
                 bar.n = index * per_group + int(program.steps[hi - 1])
                 bar.refresh()

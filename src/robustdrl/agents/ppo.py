@@ -580,11 +580,11 @@ def native_program(env: Any, config: PPOConfig, total_timesteps: int, episode_ph
         mean_return = jnp.where(episodes > 0, (finished * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
         return (state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn), (mean_return, episodes)
 
-    def advance(carry, indices, physics, train: bool):
-        return jax.lax.scan(lambda c, i: rollout(c, i, physics), carry, indices)
+    def phase(carry, index, physics, train: bool):
+        return rollout(carry, index, physics)
 
     steps = (np.arange(n_rollouts) + 1) * n_envs * n_steps
-    return RunProgram(init_state, begin, advance, ((0, n_rollouts, True),), steps, n_envs * n_steps)
+    return RunProgram(init_state, begin, phase, ((0, n_rollouts, True),), steps, n_envs * n_steps)
 
 
 def _native_env_step(env: Any, config: PPOConfig, action_dim: int, continuous: bool, reset_many: Any,

@@ -36,18 +36,22 @@ class RunProgram:
     """One agent's run as pure functions, for ``train_many`` to jit, vmap and drive in chunks.
 
     ``init(key, α_train, α_test) -> state``; ``begin(state, key, α_train, α_test, physics) -> carry``
-    (the loop's whole state: agent, replay or envs, keys); ``advance(carry, indices, physics, train)
-    -> (carry, (mean_return, episodes))`` runs the phases (rollouts for PPO) ``indices``; the run is
-    ``begin`` then ``advance`` over each segment ``(first, end, train)`` in turn, so running a
+    (the loop's whole state: agent, replay or envs, keys); ``phase(carry, index, physics, train)
+    -> (carry, (mean_return, episodes))`` runs phase ``index`` (a rollout for PPO); the run is
+    ``begin`` then the phases of each segment ``(first, end, train)`` in turn, so running a
     segment in several chunks computes the same numbers. ``steps``: the env step ending each phase.
     """
 
     init: Callable[..., Any]
     begin: Callable[..., Any]
-    advance: Callable[..., Any]
+    phase: Callable[..., Any]
     segments: tuple[tuple[int, int, bool], ...]
     steps: np.ndarray
     steps_per_phase: int
+
+    def advance(self, carry: Any, indices: jax.Array, physics: Any, train: bool) -> tuple[Any, Any]:
+        """The phases ``indices`` one after another (a scan), their curves stacked."""
+        return jax.lax.scan(lambda c, i: self.phase(c, i, physics, train), carry, indices)
 
 
 @dataclass(frozen=True)
@@ -113,11 +117,8 @@ def off_policy_program(env: Any, pieces: OffPolicyPieces, total_timesteps: int, 
         mean_return = jnp.where(episodes > 0, (returns * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
         return (state, buffer, env_state, obs, episode_return, key, drawn), (mean_return, episodes)
 
-    def advance(carry, indices, physics, train: bool):
-        return jax.lax.scan(lambda c, i: phase(c, i, physics, train), carry, indices)
-
     steps = (np.arange(n_phases) + 1) * freq
-    return RunProgram(init, begin, advance, ((0, warm_phases, False), (warm_phases, n_phases, True)), steps, freq)
+    return RunProgram(init, begin, phase, ((0, warm_phases, False), (warm_phases, n_phases, True)), steps, freq)
 
 
 __all__ = ["OffPolicyPieces", "RunProgram", "off_policy_program"]

@@ -77,12 +77,12 @@ def signalled(command: list[str], signum: int, ready, cwd: Path, budget: float =
     return process.returncode, response, err
 
 
-def started(folder: Path, pattern: str, after: float):
-    """Ready once a file matching ``pattern`` exists under ``folder``, ``after`` s later (training has begun)."""
+def started(folder: Path, pattern: str, after: float, count: int = 1):
+    """Ready ``after`` s once ``count`` files matching ``pattern`` exist under ``folder`` (training has begun)."""
     seen: list[float] = []
 
     def ready() -> bool:
-        if not seen and any(folder.glob(pattern)):
+        if not seen and len(list(folder.glob(pattern))) >= count:
             seen.append(time.monotonic())
         return bool(seen) and time.monotonic() - seen[0] >= after
 
@@ -158,7 +158,7 @@ def test_sweep_stops_its_workers_and_keeps_what_finished(signum, tmp_path):
     (tmp_path / "exp.yaml").write_text(SWEEP)
     out = tmp_path / "sweep"
     command = [*CLI, "sweep", "exp.yaml", "--out", "sweep", "--workers", "2", "--no-progress"]
-    code, _, err = signalled(command, signum, started(out / "cells", ".partial-*", 8.0), tmp_path)
+    code, _, err = signalled(command, signum, started(out / "cells", ".partial-*", 8.0, count=2), tmp_path)
     assert code == EXIT[signum], err
     assert "Traceback" not in err
     cells = out / "cells"

@@ -36,6 +36,15 @@ def test_cli_set_with_a_string_for_a_float_is_one_line_and_writes_nothing(tmp_pa
     assert os.listdir(tmp_path) == []
 
 
+@pytest.mark.parametrize("item, option", [("risk=", "--risk"), ("risk=cvar", "--risk"), ("alpha=1", "--alpha"),
+                                          ("seed=3", "--seed"), ("risk_param=0.5", "--risk-param")])
+def test_cli_set_refuses_a_field_that_has_its_own_option(tmp_path, capsys, item, option):
+    out = tmp_path / "run"
+    assert run(["train", "--out", str(out), "--no-progress", "--steps", "300", "--set", item]) == 2
+    assert f"give it with {option}, not --set" in one_line_error(capsys)
+    assert os.listdir(tmp_path) == []
+
+
 @pytest.mark.parametrize("backend", ["jax", "gymnasium"])
 def test_cli_set_is_checked_on_both_backends(tmp_path, capsys, backend):
     out = tmp_path / "run"

@@ -36,6 +36,12 @@ def fail(message: str) -> None:
     raise InvalidInputError(message)
 
 
+# Fields a command sets through its own options: ``--set`` refuses them rather than give two values.
+OPTION_FIELDS = {"algo": "--algo", "env": "--env", "alpha": "--alpha", "penalize": "--penalize", "seed": "--seed",
+                 "config": "--config", "risk": "--risk", "risk_param": "--risk-param", "randomize": "--randomize",
+                 "steps": "--steps"}
+
+
 def parse_overrides(items: list[str]) -> dict[str, Any]:
     """``key=value`` pairs; values are parsed as JSON where possible (numbers, lists, null)."""
     overrides: dict[str, Any] = {}
@@ -45,6 +51,8 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
         key, raw = item.split("=", 1)
         if not key.strip():
             fail(f"--set expects key=value with a field name before '=', got {show(item)}")
+        if key.strip() in OPTION_FIELDS:
+            fail(f"--set {show(key.strip())}: give it with {OPTION_FIELDS[key.strip()]}, not --set")
         try:
             value = json.loads(raw)
         except (ValueError, RecursionError):  # not JSON, too long an integer or too deep: the text as given

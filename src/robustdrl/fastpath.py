@@ -392,7 +392,8 @@ def _run_in_chunks(program: RunProgram, inputs: tuple, physics: Any, groups: lis
             # a signal answered only when the whole run had finished.
             jax.block_until_ready(curve)
             sizer.observe(train, hi - lo, time.perf_counter() - began)
-            curves.append(jax.tree.map(lambda column, n=hi - lo: column[:, :n], curve))
+            # Sliced on the host: a device slice of each new length would compile an op of its own.
+            curves.append(jax.tree.map(lambda column, n=hi - lo: np.asarray(column)[:, :n], curve))
             if bar is not None:
                 bar.n = index * per_group + int(program.steps[hi - 1])
                 bar.refresh()
@@ -408,7 +409,7 @@ def _run_in_chunks(program: RunProgram, inputs: tuple, physics: Any, groups: lis
 
 
 def _joined(curves: list[Any]) -> Any:
-    return jax.tree.map(lambda *parts: jnp.concatenate(parts, axis=1), *curves)
+    return jax.tree.map(lambda *parts: np.concatenate(parts, axis=1), *curves)
 
 
 def _write_fast_checkpoint(checkpoint: _Checkpoint, finished: list[Any], position: tuple) -> Path:
@@ -441,10 +442,10 @@ def _read_fast_checkpoint(path: Path, identity: dict[str, Any], carry_shapes: li
         finished = []
         for i in range(done):
             part = subtree(arrays, f"finished/{i}")
-            curve = (jnp.asarray(part["1/0"]), jnp.asarray(part["1/1"]))
+            curve = (np.asarray(part["1/0"]), np.asarray(part["1/1"]))
             finished.append((restore_pytree(subtree(part, "0"), carry_shapes[i][0], "agent states"), curve))
         carry = restore_pytree(subtree(arrays, "carry"), carry_shapes[done], "loop state")
-        curve = (jnp.asarray(arrays["curve/0"]), jnp.asarray(arrays["curve/1"]))
+        curve = (np.asarray(arrays["curve/0"]), np.asarray(arrays["curve/1"]))
         return finished, (carry, [curve], int(meta["next_phase"]))
     except (KeyError, IndexError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {path} is incomplete ({exc}); delete it to train from step 0") from None

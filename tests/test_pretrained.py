@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 
 import numpy as np
@@ -121,6 +122,23 @@ def test_a_corrupted_file_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr("robustdrl.pretrained.data_dir", lambda: copy)
     with pytest.raises(RunFolderError, match="SHA-256"):
         load_pretrained(name)
+
+
+@pytest.mark.parametrize("config", [True, 1, "cartpole", None, [1]])
+def test_an_index_entry_whose_run_config_is_not_an_object_is_refused(tmp_path, monkeypatch, capsys, config):
+    copy = tmp_path / "pretrained_models"
+    copy.mkdir()
+    index = json.loads((data_dir() / "index.json").read_text())
+    name = list_pretrained("cartpole")[0]
+    index["models"] = {name: index["models"][name]}
+    index["models"][name]["run"]["config"] = config
+    (copy / "index.json").write_text(json.dumps(index))
+    monkeypatch.setattr("robustdrl.pretrained.data_dir", lambda: copy)
+    for args in (["pretrained"], ["pretrained", "--json"]):
+        assert run(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"error: the pretrained index entry {name}: the run description's config must be an object")
+        assert "\n" not in err
 
 
 def test_an_unknown_name_is_a_one_line_error(capsys):

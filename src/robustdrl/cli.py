@@ -511,7 +511,7 @@ def pretrained(
         run, nominal = entry["run"], entry["nominal"]
         if json_:
             typer.echo(json.dumps({"name": f"pretrained:{name}", "algo": run["algo"], "env": run["env_id"],
-                                   "alpha": run["alpha"], "risk": (run.get("config") or {}).get("risk", "mean_std"),
+                                   "alpha": run["alpha"], "risk": run["config"].get("risk", "mean_std"),
                                    "penalize": run["penalize"], "seed": run["seed"],
                                    "steps": run["num_timesteps"], "nominal": nominal}))
         else:

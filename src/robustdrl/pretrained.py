@@ -101,7 +101,7 @@ def _check_entry(key: str, entry: Any) -> dict[str, Any]:
         for name in ("env_id", "alpha", "penalize", "seed", "num_timesteps"):
             if name not in run or run[name] is None:
                 raise InvalidInputError(f"run lacks {name!r}")
-        risk = run["config"].get("risk", DEFAULT_RISK) if isinstance(run["config"], dict) else DEFAULT_RISK
+        risk = run["config"].get("risk", DEFAULT_RISK)
         if risk == DEFAULT_RISK:
             check_alpha(run["alpha"])
         else:  # the parameter of the run's measure (β, η) sits in alpha

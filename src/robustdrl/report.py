@@ -181,7 +181,7 @@ def _cell_keys(table: pd.DataFrame, cells_dir: Path) -> dict[str, dict[str, Any]
                 keys[folder.name] = {"env": info["env_id"], "algo": info["algo"], "alpha": float(info.get("alpha", 0.0)),
                                      "risk": str((info.get("config") or {}).get("risk", DEFAULT_RISK)),
                                      "penalize": str(info.get("penalize", "both")), "seed": int(info.get("seed", 0))}
-            except (OSError, ValueError, KeyError, TypeError):
+            except (OSError, ValueError, KeyError, TypeError, AttributeError):
                 continue
     return keys
 

@@ -339,8 +339,6 @@ class Agent:
     def _from_checked_description(cls, info: dict[str, Any], env: str | gym.Env | None) -> Agent:
         algo = info["algo"]
         agent_cls = cls if getattr(cls, "algo", None) == algo else agent_class(algo)
-        if not isinstance(info["config"], dict):
-            raise InvalidInputError("'config' must be an object")
         config = build_config(agent_cls.config_class, info["config"])
         agent = agent_cls(
             env,
@@ -504,6 +502,8 @@ def check_description(info: Any) -> dict[str, Any]:
     for key in ("algo", "config", "observation_space", "action_space"):
         if key not in info:
             raise InvalidInputError(f"the run description lacks {key!r}")
+    if not isinstance(info["config"], dict):
+        raise InvalidInputError(f"the run description's config must be an object of config fields, got {show(info['config'])}")
     checked = {k: check_value(k, info[k], hint) for k, hint in DESCRIPTION_FIELDS.items() if k in info}
     for key in ("seed", "num_timesteps"):
         if checked.get(key, 0) < 0:

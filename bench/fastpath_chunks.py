@@ -26,8 +26,28 @@ import robustdrl.fastpath as fastpath  # noqa: E402
 from robustdrl.runs import flatten_pytree  # noqa: E402
 
 
+def one_shot_program(program):
+    """A whole group's run as one compiled program: ``begin``, then each segment as one scan with
+    ``train`` a constant — running the fast path without chunks."""
+    import jax
+    import jax.numpy as jnp
+
+    start = fastpath._vmapped_start(program)
+    advance = jax.vmap(program.advance, in_axes=(0, None, None, None))
+
+    def group(keys, alpha_train, alpha_test, physics):
+        carry = start(keys, alpha_train, alpha_test, physics)
+        curves = []
+        for first, end, train in program.segments:
+            carry, curve = advance(carry, jnp.arange(first, end), physics, train)
+            curves.append(curve)
+        return carry[0], jax.tree.map(lambda *parts: jnp.concatenate(parts, axis=1), *curves)
+
+    return jax.jit(group)
+
+
 def one_shot(program, inputs, physics, groups, checkpoint, bar):
-    return [fastpath._one_shot_program(program)(*(x[g] for x in inputs), physics) for g in groups]
+    return [one_shot_program(program)(*(x[g] for x in inputs), physics) for g in groups]
 
 
 def timed(chunked: bool, agents: int, steps: int):

@@ -241,7 +241,7 @@ def test_fast_path_chunked_and_resumed_runs_equal_the_one_shot_run(case, tmp_pat
     chunked = fastpath.train_many(algo, env, config, **kwargs)
     sizes = itertools.cycle([2, 1, 3])
 
-    def varying(sizer, train, phases, seconds):  # chunks of every size through the one program
+    def varying(sizer, phases, seconds):  # chunks of every size through the one program
         sizer.phases = next(sizes)
 
     with monkeypatch.context() as patch:

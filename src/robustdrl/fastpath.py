@@ -270,16 +270,14 @@ def _vmapped_start(program: RunProgram):
     return start
 
 
-def _vmapped_advance(program: RunProgram):
-    return jax.vmap(program.advance, in_axes=(0, None, None, None))
-
-
 def _vmapped_chunk(program: RunProgram, capacity: int):
     """``chunk(carry, first, count, physics, train)``: phases ``first .. first + count - 1`` of every
-    agent, ``count`` a traced value (at most ``capacity``), so that one compiled program serves
-    every chunk size. The curves come back padded to ``capacity`` phases."""
+    agent, ``count`` and ``train`` traced values (``count`` at most ``capacity``), so that one
+    compiled program serves every chunk size and both segments (a separate program for the short
+    warm-up segment would cost as much compilation as the rest). The curves come back padded to
+    ``capacity`` phases."""
 
-    def chunk(carry, first, count, physics, train: bool):
+    def chunk(carry, first, count, physics, train):
         def body(i, state):
             carry, curve = state
             carry, point = program.phase(carry, first + i, physics, train)
@@ -293,19 +291,24 @@ def _vmapped_chunk(program: RunProgram, capacity: int):
 
 
 def _one_shot_program(program: RunProgram):
-    """A whole group's run, every segment, as one compiled program: the reference that the chunked
-    driver is tested (same numbers) and benchmarked (same speed) against."""
-    start, advance = _vmapped_start(program), _vmapped_advance(program)
+    """A whole group's run as one compiled program, each segment one pass of the chunk body: the
+    reference that the chunked driver is tested against (same numbers). The segments' bounds and
+    ``train`` are arguments, not constants, so that XLA compiles the body as the chunk program has it."""
+    start = _vmapped_start(program)
+    capacity = max(end - first for first, end, _ in program.segments)
+    chunk = _vmapped_chunk(program, capacity)
 
-    def group(keys, alpha_train, alpha_test, physics):
+    def group(keys, alpha_train, alpha_test, physics, firsts, counts, trains):
         carry = start(keys, alpha_train, alpha_test, physics)
         curves = []
-        for first, end, train in program.segments:
-            carry, curve = advance(carry, jnp.arange(first, end), physics, train)
-            curves.append(curve)
+        for i, (first, end, _) in enumerate(program.segments):
+            carry, curve = chunk(carry, firsts[i], counts[i], physics, trains[i])
+            curves.append(jax.tree.map(lambda column, n=end - first: column[:, :n], curve))
         return carry[0], jax.tree.map(lambda *parts: jnp.concatenate(parts, axis=1), *curves)
 
-    return jax.jit(group)
+    bounds = np.array([(first, end - first) for first, end, _ in program.segments], np.int32)
+    trains = np.array([train for _, _, train in program.segments])
+    return functools.partial(jax.jit(group), firsts=bounds[:, 0], counts=bounds[:, 1], trains=trains)
 
 
 def _check_checkpoint_every(checkpoint_every: Any, program: RunProgram) -> int:
@@ -321,11 +324,11 @@ class _ChunkSizer:
 
     def __init__(self, program: RunProgram, agents: int) -> None:
         self.phases = max(1, CHUNK_AGENT_STEPS // (agents * program.steps_per_phase))
-        self.compiled: set[bool] = set()
+        self.compiled = False
 
-    def observe(self, train: bool, phases: int, seconds: float) -> None:
-        if train not in self.compiled:
-            self.compiled.add(train)
+    def observe(self, phases: int, seconds: float) -> None:
+        if not self.compiled:
+            self.compiled = True
             return
         wanted = int(phases * CHUNK_SECONDS / max(seconds, 1e-6))
         self.phases = max(1, min(4 * self.phases, wanted))
@@ -370,7 +373,7 @@ def _run_in_chunks(program: RunProgram, inputs: tuple, physics: Any, groups: lis
     start = jax.jit(_vmapped_start(program))
     capacity = max(end - first for first, end, _ in program.segments)
     # The carry (replay buffer included) is donated: a chunk updates it in place instead of copying.
-    chunk = jax.jit(_vmapped_chunk(program, capacity), static_argnums=4, donate_argnums=0)
+    chunk = jax.jit(_vmapped_chunk(program, capacity), donate_argnums=0)
     outputs, position = [], None
     if checkpoint is not None and checkpoint.path.exists():
         shapes = [jax.eval_shape(start, *(x[g] for x in inputs), physics) for g in groups]
@@ -387,11 +390,11 @@ def _run_in_chunks(program: RunProgram, inputs: tuple, physics: Any, groups: lis
         sizer = _ChunkSizer(program, size)
         for lo, hi, train in _chunk_bounds(program, next_phase, sizer):
             began = time.perf_counter()
-            carry, curve = chunk(carry, np.int32(lo), np.int32(hi - lo), physics, train)
+            carry, curve = chunk(carry, np.int32(lo), np.int32(hi - lo), physics, np.bool_(train))
             # Wait for the chunk: dispatched asynchronously, every chunk would be queued at once and
             # a signal answered only when the whole run had finished.
             jax.block_until_ready(curve)
-            sizer.observe(train, hi - lo, time.perf_counter() - began)
+            sizer.observe(hi - lo, time.perf_counter() - began)
             # Sliced on the host: a device slice of each new length would compile an op of its own.
             curves.append(jax.tree.map(lambda column, n=hi - lo: np.asarray(column)[:, :n], curve))
             if bar is not None:

@@ -37,7 +37,8 @@ class RunProgram:
 
     ``init(key, α_train, α_test) -> state``; ``begin(state, key, α_train, α_test, physics) -> carry``
     (the loop's whole state: agent, replay or envs, keys); ``phase(carry, index, physics, train)
-    -> (carry, (mean_return, episodes))`` runs phase ``index`` (a rollout for PPO); the run is
+    -> (carry, (mean_return, episodes))`` runs phase ``index`` (a rollout for PPO), with a training
+    step iff the boolean ``train`` (a traced value in the chunk program); the run is
     ``begin`` then the phases of each segment ``(first, end, train)`` in turn, so running a
     segment in several chunks computes the same numbers. ``steps``: the env step ending each phase.
     """
@@ -104,15 +105,15 @@ def off_policy_program(env: Any, pieces: OffPolicyPieces, total_timesteps: int, 
                  jnp.where(done, 0.0, finished_return), key, step + 1, episode_physics.after(drawn, done))
         return carry, (transition, done, finished_return)
 
-    def phase(carry, phase_index, physics, train: bool):
+    def phase(carry, phase_index, physics, train):
         state, buffer, env_state, obs, episode_return, key, drawn = carry
         start = phase_index * freq
         (state, env_state, obs, episode_return, key, _, drawn), (transitions, done, returns) = jax.lax.scan(
             lambda c, _: env_step(c, physics), (state, env_state, obs, episode_return, key, start, drawn), None,
             length=freq)
         buffer = replay_add(buffer, transitions)
-        if train:
-            state = pieces.train(state, buffer, start, start + freq)
+        # ``train`` is traced in the chunk program: one compiled program runs both segments.
+        state = jax.lax.cond(train, lambda s: pieces.train(s, buffer, start, start + freq), lambda s: s, state)
         episodes = done.sum()
         mean_return = jnp.where(episodes > 0, (returns * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
         return (state, buffer, env_state, obs, episode_return, key, drawn), (mean_return, episodes)

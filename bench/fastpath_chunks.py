@@ -33,7 +33,11 @@ def one_shot_program(program):
     import jax.numpy as jnp
 
     start = fastpath._vmapped_start(program)
-    advance = jax.vmap(program.advance, in_axes=(0, None, None, None))
+
+    def scan(carry, indices, physics, train):
+        return jax.lax.scan(lambda c, i: program.phase(c, i, physics, train), carry, indices)
+
+    advance = jax.vmap(scan, in_axes=(0, None, None, None))
 
     def group(keys, alpha_train, alpha_test, physics):
         carry = start(keys, alpha_train, alpha_test, physics)

@@ -50,10 +50,6 @@ class RunProgram:
     steps: np.ndarray
     steps_per_phase: int
 
-    def advance(self, carry: Any, indices: jax.Array, physics: Any, train: bool) -> tuple[Any, Any]:
-        """The phases ``indices`` one after another (a scan), their curves stacked."""
-        return jax.lax.scan(lambda c, i: self.phase(c, i, physics, train), carry, indices)
-
 
 @dataclass(frozen=True)
 class OffPolicyPieces:

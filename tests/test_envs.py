@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import math
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -14,7 +15,7 @@ import pytest
 from robustdrl.cli import run
 from robustdrl.envs import PerturbableEnv, make_env, param_specs
 from robustdrl.envs import params as params_module
-from robustdrl.errors import InvalidInputError
+from robustdrl.errors import InvalidInputError, MujocoWarning
 
 TAU = 0.02  # CartPole's Euler step (s)
 
@@ -180,6 +181,33 @@ def test_mujoco_mass_changes_the_simulated_motion():
             obs, *_ = env.step(np.full(3, 0.5, np.float32))
         finals.append(obs)
     assert not np.allclose(finals[0], finals[1])
+
+
+def test_mujoco_compiler_warnings_become_one_python_warning_class_not_stderr_lines(capfd):
+    previous = mujoco.get_mju_user_warning()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for mass_scale in (0.5, 1.0, 2.0):
+            make_env("HalfCheetah-v5", mass_scale=mass_scale).close()
+        make_env("CartPole-v1").close()
+    assert "WARNING" not in capfd.readouterr().err
+    from_mujoco = [w for w in caught if str(w.message).startswith("MuJoCo: ")]
+    assert all(w.category is MujocoWarning for w in from_mujoco)
+    assert len(from_mujoco) % 3 == 0  # each build's own warnings, none lost or repeated
+    assert mujoco.get_mju_user_warning() is previous
+
+
+def test_a_mujoco_warning_turned_into_an_error_raises_instead_of_aborting():
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        make_env("HalfCheetah-v5").close()
+    if not caught:
+        pytest.skip("this MuJoCo compiles HalfCheetah's XML without a warning")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MujocoWarning)
+        with pytest.raises(MujocoWarning, match="^MuJoCo: "):
+            make_env("HalfCheetah-v5")
+    make_env("HalfCheetah-v5").close()  # the process and MuJoCo's handler are intact
 
 
 def test_mujoco_param_names():

@@ -9,7 +9,7 @@ alternatives (``risk="cvar", risk_param=0.25``; :mod:`robustdrl.risk`).
 from robustdrl import evaluation, pretrained  # noqa: F401  (they register into robustdrl.registry)
 from robustdrl.agents import ALGOS, PPO, QRDQN, SAC, TQC, PPOConfig, QRDQNConfig, SACConfig, TQCConfig
 from robustdrl.envs import make_env
-from robustdrl.errors import InvalidInputError, RunFolderError
+from robustdrl.errors import InvalidInputError, MujocoWarning, RunFolderError
 from robustdrl.risk import (
     RISK_MEASURES,
     RiskMeasure,
@@ -22,7 +22,7 @@ from robustdrl.risk import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "ALGOS", "PPO", "PPOConfig", "QRDQN", "RISK_MEASURES", "SAC", "TQC", "InvalidInputError", "QRDQNConfig", "RiskMeasure", "RunFolderError",
+    "ALGOS", "PPO", "PPOConfig", "QRDQN", "RISK_MEASURES", "SAC", "TQC", "InvalidInputError", "MujocoWarning", "QRDQNConfig", "RiskMeasure", "RunFolderError",
     "SACConfig", "TQCConfig", "load", "make_env",
     "quantile_fractions", "register_risk_measure", "risk_adjusted_value", "risk_value",
 ]

@@ -11,3 +11,9 @@ class InvalidInputError(ValueError):
 
 class RunFolderError(InvalidInputError):
     """A run folder is missing, incomplete or corrupted."""
+
+
+class MujocoWarning(UserWarning):
+    """A warning MuJoCo's compiler gave while building an env's model (for example a deprecated
+    attribute in Gymnasium's XML). Shown once per process, like any Python warning, instead of on
+    every env built; silence it with ``warnings.filterwarnings("ignore", category=MujocoWarning)``."""

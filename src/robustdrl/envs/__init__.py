@@ -11,13 +11,17 @@
   solver uses) match the new masses, as if the model had been compiled with them.
 
 The names, units, defaults and ranges live in :mod:`robustdrl.envs.params`, shared with the
-JAX-native environments.
+JAX-native environments. MuJoCo's compiler warnings (Gymnasium's HalfCheetah XML uses the deprecated
+``settotalmass``) come as :class:`robustdrl.MujocoWarning`, once per process, instead of two lines
+on stderr for every env built.
 """
 
 from __future__ import annotations
 
+import contextlib
 import re
-from collections.abc import Mapping
+import warnings
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -34,7 +38,7 @@ from robustdrl.envs.params import (
     mujoco_family,
     nominal_value,
 )
-from robustdrl.errors import InvalidInputError
+from robustdrl.errors import InvalidInputError, MujocoWarning
 
 
 class _ClassicPhysics:
@@ -152,6 +156,32 @@ _ENV_ID = re.compile(r"(?:[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*:)?(?:[\w.-]+/)?[\w.-]+
 _LONG_VERSION = re.compile(r"-v\d{10,}$")
 
 
+@contextlib.contextmanager
+def _mujoco_warnings_collected(env_id: str) -> Iterator[list[str]]:
+    """While a MuJoCo env is built, collect MuJoCo's warnings instead of letting it print them.
+
+    MuJoCo prints each compiler warning to stderr every time a model is compiled; a sweep builds
+    the env hundreds of times (every evaluation episode's physics), so one deprecated attribute in
+    Gymnasium's XML (HalfCheetah's ``settotalmass``) would fill its log. The caller re-issues them
+    as :class:`MujocoWarning`, shown once per process and filterable. The callback only appends:
+    an exception raised inside it (``-W error``) would abort the process from MuJoCo's C code.
+    Other envs do not import MuJoCo at all.
+    """
+    messages: list[str] = []
+    spec = gym.registry.get(env_id)
+    if spec is None or "mujoco" not in str(spec.entry_point):
+        yield messages
+        return
+    import mujoco
+
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(messages.append)
+    try:
+        yield messages
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
 def _make_gym_env(env_id: str) -> gym.Env:
     if not isinstance(env_id, str) or not env_id:
         raise InvalidInputError(f"env id must be a non-empty string, got {show(env_id)}")
@@ -159,13 +189,21 @@ def _make_gym_env(env_id: str) -> gym.Env:
         raise InvalidInputError(f"malformed env id {show(env_id)}: expected [module:][namespace/]name[-vN], "
                                 "e.g. CartPole-v1, Acrobot-v1, Pendulum-v1, Hopper-v5")
     try:
-        return gym.make(env_id)
+        with _mujoco_warnings_collected(env_id) as mujoco_warnings:
+            env = gym.make(env_id)
     except gym.error.Error as exc:
         raise InvalidInputError(
             f"unknown env id {env_id!r} ({exc}); e.g. CartPole-v1, Acrobot-v1, Pendulum-v1, Hopper-v5"
         ) from None
     except ImportError as exc:
         raise InvalidInputError(f"env {env_id!r} needs a missing dependency ({exc})") from None
+    try:
+        for message in mujoco_warnings:
+            warnings.warn(f"MuJoCo: {message}", MujocoWarning, stacklevel=3)
+    except BaseException:
+        env.close()
+        raise
+    return env
 
 
 def make_env(env_id: str, **params: Any) -> PerturbableEnv:

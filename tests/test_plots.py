@@ -9,7 +9,7 @@ import pytest
 from robustdrl.cli import run
 from robustdrl.errors import InvalidInputError
 from robustdrl.evaluation import RESULT_COLUMNS
-from robustdrl.plots import plot_robustness, read_results
+from robustdrl.plots import plot_robustness, read_results, robustness_figure
 
 
 def results_table(algo="qrdqn", alpha=1.0, env="CartPole-v1", param="pole_length", values=(0.5, 1.0, 1.5, 2.0), episodes=4):
@@ -52,6 +52,41 @@ def test_plot_normalized_and_several_panels(tmp_path):
     out = tmp_path / "normalized.png"
     plot_robustness(table, out, normalize=True)
     assert out.stat().st_size > 10_000
+
+
+def _lines(ax):
+    """{label: (colour, x, y)} of an axis' curves, the star excluded."""
+    return {line.get_label(): (line.get_color(), line.get_xdata(), line.get_ydata())
+            for line in ax.get_lines() if line.get_label() != "training value" and not line.get_label().startswith("_")}
+
+
+def test_an_agent_has_one_colour_in_every_panel_and_the_star_sits_on_its_curve():
+    hopper = dict(env="Hopper-v5", param="mass_scale", values=(0.5, 1.0, 2.0))
+    table = pd.concat([  # Walker2d lacks α = 0, so colour by position in each panel would differ
+        results_table(alpha=0.0, **hopper), results_table(alpha=2.0, **hopper), results_table(algo="sac", alpha=0.0, **hopper),
+        results_table(alpha=2.0, env="Walker2d-v5", param="mass_scale"),
+        results_table(algo="sac", alpha=0.0, env="Walker2d-v5", param="mass_scale"),
+    ], ignore_index=True)
+    hopper_ax, walker_ax = robustness_figure(table).axes[:2]
+    assert (hopper_ax.get_title(), walker_ax.get_title()) == ("Hopper-v5", "Walker2d-v5")
+    hopper_lines, walker_lines = _lines(hopper_ax), _lines(walker_ax)
+    assert set(walker_lines) == {"qrdqn α=2", "sac α=0"} and len(hopper_lines) == 3
+    for label, (colour, _, _) in walker_lines.items():
+        assert hopper_lines[label][0] == colour
+    assert len({colour for colour, _, _ in hopper_lines.values()}) == 3
+    stars = [line for line in walker_ax.get_lines() if line.get_marker() == "*"]
+    assert len(stars) == 2  # one per curve, at mass 1 (the nominal), on the curve's mean there
+    for star, (_, x, y) in zip(stars, walker_lines.values(), strict=True):
+        assert star.get_xdata()[0] == 1.0 and star.get_ydata()[0] == pytest.approx(y[list(x).index(1.0)])
+
+
+def test_normalized_curves_peak_at_one_in_absolute_value():
+    table = pd.concat([results_table(alpha=0.0), results_table(alpha=1.0)], ignore_index=True)
+    table["return"] = -table["return"]  # Acrobot-like negative returns
+    for _, (_, _, y) in _lines(robustness_figure(table, normalize=True).axes[0]).items():
+        assert np.abs(y).max() == pytest.approx(1.0)
+    (_, _, raw) = _lines(robustness_figure(table).axes[0])["qrdqn α=0"]
+    assert raw.max() < -200
 
 
 def test_plot_rejects_other_extensions_and_missing_columns(tmp_path):

@@ -118,29 +118,16 @@ def _with_curve_names(table: pd.DataFrame) -> pd.DataFrame:
     return table
 
 
-def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool = False,
-                    nominal: float | None = None) -> Path:
-    """Mean return against the parameter value, one line per (algo, α, risk, penalize), shaded 95 % CI.
-
-    One panel per (env, param). The training value (``nominal``, by default the parameter's nominal
-    value from :mod:`robustdrl.envs.params`) is marked with a black star on each curve, as in the
-    paper's figures. ``normalize`` divides each curve (and its CI) by its largest mean in absolute
-    value. The format (PNG or PDF) follows ``out``'s extension.
-    """
+def robustness_figure(table: pd.DataFrame, normalize: bool = False, nominal: float | None = None):
+    """The figure of :func:`plot_robustness` (a matplotlib ``Figure`` on an Agg canvas)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from robustdrl.envs.params import nominal_value
-    from robustdrl.runs import atomic_write_bytes
-
-    out = Path(out)
-    fmt = figure_format(out)
     missing = [c for c in REQUIRED_COLUMNS if c not in table.columns]
     if missing:
         raise InvalidInputError(f"results lack column(s) {', '.join(missing)}; needs {', '.join(REQUIRED_COLUMNS)}")
     if table.empty:
         raise InvalidInputError("results have no rows")
-
     summary = summarize(_with_curve_names(table))
     panels = sorted(summary.groupby(["env", "param"], sort=True).groups)
     ncols = min(3, len(panels))
@@ -150,32 +137,65 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax in axes[len(panels):]:
         ax.set_visible(False)
+    # One colour per agent across the panels, so that an agent reads the same on every env.
+    labels = dict.fromkeys(_curve_label(algo, alpha, penalize, risk, randomize) for algo, alpha, risk, penalize, randomize
+                           in summary.groupby(_CURVE_KEYS, dropna=False, sort=True).groups)
+    colours = {label: f"C{i % 10}" for i, label in enumerate(labels)}
     for ax, (env, param) in zip(axes, panels, strict=False):
         panel = summary[(summary["env"] == env) & (summary["param"] == param)]
-        star_x = nominal if nominal is not None else nominal_value(str(env), str(param))
-        starred = False
-        for (algo, alpha, risk, penalize, randomize), curve in panel.groupby(
-                ["algo", "alpha", "risk", "penalize", "randomize"], dropna=False, sort=True):
-            curve = curve.sort_values("value")
-            x = curve["value"].to_numpy(np.float64)
-            y, low, high = (curve[c].to_numpy(np.float64) for c in ("mean", "ci_low", "ci_high"))
-            if normalize:
-                scale = np.abs(y).max()
-                scale = scale if scale > 0 else np.nan
-                y, low, high = y / scale, low / scale, high / scale
-            (line,) = ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, label=_curve_label(algo, alpha, penalize, risk, randomize))
-            ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
-            if star_x is not None and x.min() <= star_x <= x.max():
-                ax.plot([star_x], [np.interp(star_x, x, y)], marker="*", markersize=14, color="black",
-                        linestyle="none", zorder=5, label=None if starred else "training value")
-                starred = True
+        _draw_robustness_panel(ax, panel, colours, normalize, nominal)
         ax.set_title(str(env))
         ax.set_xlabel(str(param))
         ax.set_ylabel("normalized mean return" if normalize else "mean return")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize="small")
+    return fig
+
+
+_CURVE_KEYS = ["algo", "alpha", "risk", "penalize", "randomize"]
+
+
+def _draw_robustness_panel(ax, panel: pd.DataFrame, colours: dict[str, str], normalize: bool,
+                           nominal: float | None) -> None:
+    """One (env, param) panel: a line and shaded CI per agent, the training value starred."""
+    from robustdrl.envs.params import nominal_value
+
+    env, param = panel["env"].iloc[0], panel["param"].iloc[0]
+    star_x = nominal if nominal is not None else nominal_value(str(env), str(param))
+    starred = False
+    for (algo, alpha, risk, penalize, randomize), curve in panel.groupby(_CURVE_KEYS, dropna=False, sort=True):
+        curve = curve.sort_values("value")
+        x = curve["value"].to_numpy(np.float64)
+        y, low, high = (curve[c].to_numpy(np.float64) for c in ("mean", "ci_low", "ci_high"))
+        if normalize:
+            scale = np.abs(y).max()
+            scale = scale if scale > 0 else np.nan
+            y, low, high = y / scale, low / scale, high / scale
+        label = _curve_label(algo, alpha, penalize, risk, randomize)
+        ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, color=colours[label], label=label)
+        ax.fill_between(x, low, high, color=colours[label], alpha=0.2, linewidth=0)
+        if star_x is not None and x.min() <= star_x <= x.max():
+            ax.plot([star_x], [np.interp(star_x, x, y)], marker="*", markersize=14, color="black",
+                    linestyle="none", zorder=5, label=None if starred else "training value")
+            starred = True
+
+
+def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool = False,
+                    nominal: float | None = None) -> Path:
+    """Mean return against the parameter value, one line per (algo, α, risk, penalize), shaded 95 % CI.
+
+    One panel per (env, param); an agent has the same colour in every panel. The training value
+    (``nominal``, by default the parameter's nominal value from :mod:`robustdrl.envs.params`) is
+    marked with a black star on each curve, as in the paper's figures. ``normalize`` divides each
+    curve (and its CI) by its largest mean in absolute value. Written atomically; the format (PNG or
+    PDF) follows ``out``'s extension.
+    """
+    from robustdrl.runs import atomic_write_bytes
+
+    out = Path(out)
+    fmt = figure_format(out)
     buffer = io.BytesIO()
-    fig.savefig(buffer, format=fmt, dpi=150)
+    robustness_figure(table, normalize, nominal).savefig(buffer, format=fmt, dpi=150)
     atomic_write_bytes(out, buffer.getvalue())
     return out
 
@@ -257,4 +277,4 @@ def plot_heatmap(table: pd.DataFrame, out: str | os.PathLike, x: str, y: str,
     return out
 
 
-__all__ = ["heatmap_figure", "plot_heatmap", "plot_robustness", "read_results"]
+__all__ = ["heatmap_figure", "plot_heatmap", "plot_robustness", "read_results", "robustness_figure"]

@@ -118,6 +118,9 @@ def _with_curve_names(table: pd.DataFrame) -> pd.DataFrame:
     return table
 
 
+_CURVE_KEYS = ["algo", "alpha", "risk", "penalize", "randomize"]
+
+
 def robustness_figure(table: pd.DataFrame, normalize: bool = False, nominal: float | None = None):
     """The figure of :func:`plot_robustness` (a matplotlib ``Figure`` on an Agg canvas)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -150,9 +153,6 @@ def robustness_figure(table: pd.DataFrame, normalize: bool = False, nominal: flo
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize="small")
     return fig
-
-
-_CURVE_KEYS = ["algo", "alpha", "risk", "penalize", "randomize"]
 
 
 def _draw_robustness_panel(ax, panel: pd.DataFrame, colours: dict[str, str], normalize: bool,

@@ -39,6 +39,14 @@ CASES = {
     "sac": ("sac", "Pendulum-v1", "sac-default", 0.0, 360, 120,
             {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}),
     "ppo": ("ppo", "CartPole-v1", "ppo-cartpole", 0.0, 1536, 512, {"n_steps": 64}),
+    # Past several episodes (200 steps each): M2TD3 chooses each episode's physics from its state,
+    # RARL's adversary every step's, in turns of 100 steps.
+    "m2td3": ("m2td3", "Pendulum-v1", "m2td3-sb3", 0.0, 600, 150,
+              {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32],
+               "uncertainty": "pendulum-2d"}),
+    "rarl": ("rarl", "Pendulum-v1", "rarl", 0.0, 600, 150,
+             {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32],
+              "uncertainty": "pendulum-2d", "alternate_every": 100}),
     "tqc-hopper": ("tqc", "Hopper-v5", "tqc-default", 1.0, 240, 80,
                    {"learning_starts": 60, "batch_size": 16, "actor_hidden": [16, 16], "critic_hidden": [16, 16]}),
 }

@@ -120,11 +120,16 @@ def test_actor_and_targets_move_only_on_delayed_updates():
         assert not np.array_equal(jax.tree.leaves(getattr(first, name))[0], jax.tree.leaves(getattr(second, name))[0])
 
 
+def targets(state, batch, key, config):
+    next_action = td3.smoothed_target_action(state, batch, key, config=config, action_dim=ACTION_DIM)
+    return td3.critic_targets(state, batch, next_action, config=config)
+
+
 def test_targets_smooth_clip_and_stop_at_terminations():
     config = TD3Config(actor_hidden=(8,), critic_hidden=(8,), target_policy_noise=0.0)
     state = INIT(jax.random.PRNGKey(0), OBS_DIM, ACTION_DIM, config)
     batch = batch_of(jax.random.PRNGKey(1))
-    y = np.asarray(td3.critic_targets(state, batch, jax.random.PRNGKey(2), config=config, action_dim=ACTION_DIM))
+    y = np.asarray(targets(state, batch, jax.random.PRNGKey(2), config))
     q = critics(state.target_critic_params, batch.next_obs, actor(state.target_actor_params, batch.next_obs))
     expected = np.asarray(batch.reward) + 0.99 * np.asarray(q.min(-1))
     expected[0] = float(batch.reward[0])  # terminated; the truncated rows bootstrap
@@ -137,7 +142,7 @@ def test_targets_smooth_clip_and_stop_at_terminations():
     assert float(jnp.abs(noise).max()) == 0.5
     smoothed = jnp.clip(action + noise, -1, 1)
     q_smooth = critics(state.target_critic_params, batch.next_obs, smoothed).min(-1)
-    y_wild = td3.critic_targets(state, batch, key, config=wild, action_dim=ACTION_DIM)
+    y_wild = targets(state, batch, key, wild)
     np.testing.assert_allclose(y_wild[1:], (batch.reward + 0.99 * q_smooth)[1:], rtol=1e-5, atol=1e-5)
 
 

@@ -9,13 +9,17 @@ alternatives (``risk="cvar", risk_param=0.25``; :mod:`robustdrl.risk`).
 from robustdrl import evaluation, pretrained  # noqa: F401  (they register into robustdrl.registry)
 from robustdrl.agents import (
     ALGOS,
+    M2TD3,
     PPO,
     QRDQN,
+    RARL,
     SAC,
     TD3,
     TQC,
+    M2TD3Config,
     PPOConfig,
     QRDQNConfig,
+    RARLConfig,
     SACConfig,
     TD3Config,
     TQCConfig,
@@ -34,7 +38,7 @@ from robustdrl.risk import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "ALGOS", "PPO", "PPOConfig", "QRDQN", "RISK_MEASURES", "SAC", "TQC", "InvalidInputError", "MujocoWarning", "QRDQNConfig", "RiskMeasure", "RunFolderError",
+    "ALGOS", "M2TD3", "M2TD3Config", "PPO", "PPOConfig", "QRDQN", "RARL", "RARLConfig", "RISK_MEASURES", "SAC", "TQC", "InvalidInputError", "MujocoWarning", "QRDQNConfig", "RiskMeasure", "RunFolderError",
     "SACConfig", "TD3", "TD3Config", "TQCConfig", "load", "make_env",
     "quantile_fractions", "register_risk_measure", "risk_adjusted_value", "risk_value",
 ]

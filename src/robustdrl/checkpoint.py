@@ -33,7 +33,7 @@ _META_KEY = "robustdrl_checkpoint"
 # Wrapper attributes that decide what an env does next (Gymnasium's TimeLimit, OrderEnforcing,
 # PassiveEnvChecker).
 _WRAPPER_FIELDS = ("_elapsed_steps", "_has_reset", "checked_reset", "checked_step", "checked_render",
-                   "randomized_episodes")  # the last: robustdrl.randomize.RandomizedEnv's reset count
+                   "randomized_episodes", "chosen_params")  # the last two: robustdrl.randomize's wrappers
 # Classic-control simulator state (CartPole, Acrobot, Pendulum and their kin).
 _CLASSIC_FIELDS = ("state", "steps_beyond_terminated", "last_u")
 

@@ -40,7 +40,7 @@ def fail(message: str) -> None:
 # Fields a command sets through its own options: ``--set`` refuses them rather than give two values.
 OPTION_FIELDS = {"algo": "--algo", "env": "--env", "alpha": "--alpha", "penalize": "--penalize", "seed": "--seed",
                  "config": "--config", "risk": "--risk", "risk_param": "--risk-param", "randomize": "--randomize",
-                 "steps": "--steps"}
+                 "steps": "--steps", "uncertainty": "--uncertainty"}
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -106,6 +106,9 @@ def train(
         help="Domain randomisation: NAME=LOW:HIGH (uniform), NAME=V1,V2,... or a named uncertainty set "
              "(e.g. hopper-2d: each of its parameters uniform within its bounds; repeatable); the training "
              "physics are drawn afresh every episode.")] = None,
+    uncertainty: Annotated[list[str] | None, typer.Option(
+        help="The uncertainty set m2td3 and rarl train over: a named set (e.g. hopper-2d) or NAME=LOW:HIGH "
+             "boxes (repeatable).")] = None,
 ) -> None:
     """Train an agent and write its run folder (config.json, model.safetensors, metrics.csv, tb/).
 
@@ -115,7 +118,7 @@ def train(
     """
     _check_train_args(steps, seed, checkpoint_every, out, overwrite)
     _pin_cores(cores)
-    agent = _build_agent(algo, env, alpha, penalize, seed, config, set_ or [], risk, risk_param, randomize)
+    agent = _build_agent(algo, env, alpha, penalize, seed, config, set_ or [], risk, risk_param, randomize, uncertainty)
     use_jax = _use_fast_path(backend, algo, env)
     partial = out.parent / f".{out.name}.partial"
     agent = _resume_or_start(agent, partial, steps, resume, use_jax)
@@ -143,6 +146,19 @@ def train(
         f"trained {algo} on {env} for {steps} steps in {elapsed:.1f} s ({steps / elapsed:.0f} steps/s); "
         f"{len(agent.metrics)} episodes, last-10 mean return {mean_recent:.1f}; run folder {out}"
     )
+
+
+def _uncertainty_setting(algo: str, items: list[str] | None) -> dict[str, str]:
+    """``--uncertainty`` as the ``uncertainty`` config field of the algorithms that have one."""
+    import dataclasses
+
+    from robustdrl.agents.base import agent_class
+
+    if not items:
+        return {}
+    if "uncertainty" not in {f.name for f in dataclasses.fields(agent_class(algo).config_class)}:
+        fail(f"--uncertainty is for the algorithms that train over an uncertainty set (m2td3, rarl), not {algo}")
+    return {"uncertainty": " ".join(items)}
 
 
 def _check_train_args(steps: int, seed: int, checkpoint_every: int, out: Path, overwrite: bool) -> None:
@@ -174,7 +190,7 @@ def _pin_cores(cores: int | None) -> None:
 
 def _build_agent(algo: str, env: str, alpha: float, penalize: str, seed: int, config: str | None,
                  settings: list[str], risk: str | None = None, risk_param: float | None = None,
-                 randomize: list[str] | None = None) -> Any:
+                 randomize: list[str] | None = None, uncertainty: list[str] | None = None) -> Any:
     """The agent to train; building it validates env id, action space, config name, overrides, the
     risk measure, its parameter (α or ``risk_param``), penalize and the randomisation before
     anything is written."""
@@ -182,7 +198,8 @@ def _build_agent(algo: str, env: str, alpha: float, penalize: str, seed: int, co
 
     agent_cls = agent_class(algo)
     return agent_cls(env, alpha=alpha, penalize=penalize, seed=seed, config=config, risk=risk,
-                     risk_param=risk_param, randomize=randomize or None, **parse_overrides(settings))
+                     risk_param=risk_param, randomize=randomize or None,
+                     **parse_overrides(settings), **_uncertainty_setting(algo, uncertainty))
 
 
 def _use_fast_path(backend: str, algo: str, env: str) -> bool:

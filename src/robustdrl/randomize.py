@@ -269,5 +269,53 @@ class RandomizedEnv(gym.Wrapper):
             self.env.set_params(**self.current)
 
 
-__all__ = ["EpisodePhysics", "RandomizedEnv", "Randomization", "draw", "episode_key", "episode_key_from", "host_draw",
-           "make_randomization"]
+def uncertainty_box(spec: Any, family: ParamFamily | None, env_id: str = "") -> Randomization:
+    """The box an adversarial trainer (M2TD3, RARL) chooses physics in: a named uncertainty set
+    (``"hopper-2d"``) or boxes ``"NAME=LOW:HIGH NAME=LOW:HIGH"`` (whitespace-separated), every bound
+    checked against ``family``'s parameters (without a family, only the form)."""
+    if not isinstance(spec, str) or not spec.strip():
+        sets = ", ".join(s.name for s in uncertainty_sets(env_id)) if env_id else ", ".join(UNCERTAINTY_SETS)
+        raise InvalidInputError(f"this algorithm trains over an uncertainty set: give --uncertainty with a set's name "
+                                f"(for {env_id or 'this env'}: {sets or 'none'}) or NAME=LOW:HIGH boxes, got {show(spec)}")
+    for item in spec.split():
+        if "=" not in item:
+            get_uncertainty_set(item, env_id or None)  # a one-line error naming the known sets
+    box = make_randomization(spec.split(), family, env_id)
+    if box.choices:
+        raise InvalidInputError(f"--uncertainty {show(spec)}: every parameter needs a box LOW:HIGH, not a list of values")
+    return box
+
+
+class ChosenPhysicsEnv(gym.Wrapper):
+    """A :class:`robustdrl.envs.PerturbableEnv` whose physics the training agent chooses inside a box
+    (M2TD3 once per episode, RARL's adversary every step). ``chosen_params`` is saved in a checkpoint
+    with the other wrappers' fields; :meth:`reapply` sets it again after a restore."""
+
+    def __init__(self, env: gym.Env, box: Randomization) -> None:
+        super().__init__(env)
+        self.box = box
+        self.bounds = {name: (low, high) for name, low, high in box.boxes}
+        self.chosen_params: dict[str, float] = {}
+
+    def choose(self, values: Mapping[str, float]) -> None:
+        """Set the box's parameters to ``values`` (each inside its bounds) for the next steps."""
+        chosen = {name: float(values[name]) for name in self.bounds}
+        for name, value in chosen.items():
+            low, high = self.bounds[name]
+            if not low <= value <= high:
+                raise ValueError(f"{name}={value!r} is outside the uncertainty box [{low:g}, {high:g}]")
+        self.chosen_params = chosen
+        self.env.set_params(**chosen)
+
+    def get_params(self) -> dict[str, float]:
+        """The current value of every perturbable parameter (as the wrapped env's)."""
+        return self.env.get_params()
+
+    def reapply(self) -> None:
+        """Set the chosen physics again (after the wrapper's fields were restored)."""
+        if self.chosen_params:
+            self.env.set_params(**self.chosen_params)
+
+
+__all__ = ["ChosenPhysicsEnv", "EpisodePhysics", "RandomizedEnv", "Randomization", "draw", "episode_key", "episode_key_from", "host_draw",
+           "make_randomization", "uncertainty_box"]

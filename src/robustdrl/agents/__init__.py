@@ -1,15 +1,17 @@
-"""Agents: one file per algorithm, TQC, SAC and TD3 on the actor-critic core of
+"""Agents: one file per algorithm, TQC, SAC, TD3, M2TD3 and RARL on the actor-critic core of
 :mod:`robustdrl.agents.soft_actor_critic`. ``ALGOS`` maps the CLI's ``--algo`` names to classes."""
 
 from robustdrl.agents.base import Agent, OffPolicyAgent
+from robustdrl.agents.m2td3 import M2TD3, M2TD3Config
 from robustdrl.agents.ppo import PPO, PPOConfig
 from robustdrl.agents.qrdqn import QRDQN, QRDQNConfig
+from robustdrl.agents.rarl import RARL, RARLConfig
 from robustdrl.agents.sac import SAC, SACConfig
 from robustdrl.agents.td3 import TD3, TD3Config
 from robustdrl.agents.tqc import TQC, TQCConfig
 from robustdrl.registry import ALGOS, register_algo
 
-for _name, _cls in (("qrdqn", QRDQN), ("tqc", TQC), ("sac", SAC), ("td3", TD3), ("ppo", PPO)):
+for _name, _cls in (("qrdqn", QRDQN), ("tqc", TQC), ("sac", SAC), ("td3", TD3), ("m2td3", M2TD3), ("rarl", RARL), ("ppo", PPO)):
     register_algo(_name, _cls)
 
-__all__ = ["ALGOS", "PPO", "PPOConfig", "QRDQN", "SAC", "TQC", "Agent", "OffPolicyAgent", "QRDQNConfig", "SACConfig", "TD3", "TD3Config", "TQCConfig"]
+__all__ = ["ALGOS", "M2TD3", "M2TD3Config", "PPO", "PPOConfig", "QRDQN", "RARL", "RARLConfig", "SAC", "TQC", "Agent", "OffPolicyAgent", "QRDQNConfig", "SACConfig", "TD3", "TD3Config", "TQCConfig"]

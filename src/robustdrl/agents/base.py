@@ -571,6 +571,15 @@ class OffPolicyAgent(Agent):
     def _random_action(self, rng: np.random.Generator, n_envs: int) -> np.ndarray:
         raise NotImplementedError
 
+    def _begin_episode(self, last_length: int) -> None:
+        """Before every reset of the training env (``last_length``: the steps of the episode just
+        ended, or of the last one before this learn call); agents that choose their training
+        physics (M2TD3) set them here."""
+
+    def _max_episode_steps(self) -> int:
+        spec = getattr(self.env, "spec", None)
+        return int(getattr(spec, "max_episode_steps", None) or 1000)
+
     def _exploration(self, step: int, total_timesteps: int) -> float:
         return float("nan")
 
@@ -637,6 +646,7 @@ class OffPolicyAgent(Agent):
                 grown = replay_add(grown, jax.tree.map(lambda x: x[:size], self._buffer.data))
             self._set_buffer(grown)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.num_timesteps]))
+        self._begin_episode(int(self.metrics[-1]["episode_length"]) if self.metrics else self._max_episode_steps())
         obs, _ = self.env.reset(seed=self.seed if self.num_timesteps == 0 else int(rng.integers(2**31)))
         return OffPolicyLoop(self.num_timesteps, total_timesteps, rng, obs, phase_start=self.num_timesteps)
 
@@ -670,6 +680,7 @@ class OffPolicyAgent(Agent):
             if writer is not None:
                 writer.add_scalar("rollout/episode_return", loop.episode_return, self.num_timesteps)
                 writer.add_scalar("rollout/episode_length", loop.episode_length, self.num_timesteps)
+            self._begin_episode(loop.episode_length)
             loop.obs, _ = self.env.reset()
             loop.episode_return, loop.episode_length = 0.0, 0
         else:

@@ -119,12 +119,16 @@ def make_critic(config: TD3Config) -> CriticEnsemble:
     return CriticEnsemble(config.n_critics, 1, tuple(config.critic_hidden), config.activation)
 
 
-def init(key: Array, obs_dim: int, action_dim: int, config: TD3Config) -> TD3State:
-    """Fresh state: the target networks equal the online ones."""
+def init(key: Array, obs_dim: int, action_dim: int, config: TD3Config, critic_action_dim: int | None = None
+         ) -> TD3State:
+    """Fresh state: the target networks equal the online ones. ``critic_action_dim`` (default
+    ``action_dim``) is the width of what the critics take beside the observation (M2TD3's critics
+    take the action and the uncertainty parameter ω)."""
     actor_key, critic_key, state_key = jax.random.split(key, 3)
-    obs, action = jnp.zeros((1, obs_dim), jnp.float32), jnp.zeros((1, action_dim), jnp.float32)
+    obs = jnp.zeros((1, obs_dim), jnp.float32)
+    critic_input = jnp.zeros((1, critic_action_dim or action_dim), jnp.float32)
     actor_params = make_actor(config, action_dim).init(actor_key, obs)
-    critic_params = make_critic(config).init(critic_key, obs, action)
+    critic_params = make_critic(config).init(critic_key, obs, critic_input)
     optimizer = make_optimizer(config)
     return TD3State(
         actor_params=actor_params,
@@ -150,15 +154,20 @@ def behaviour_action(actor_params: Any, obs: Array, key: Array, *, config: TD3Co
     return jnp.clip(action + noise, -1.0, 1.0)
 
 
-def critic_targets(state: TD3State, batch: Transition, key: Array, *, config: TD3Config, action_dim: int) -> Array:
-    """y = r + γ (1 − terminated) min_c Q_ψ̄c(s', a'), a' the smoothed target action; shape (B,).
-
-    ``truncated`` is deliberately unused: a time limit is not a terminal state.
-    """
+def smoothed_target_action(state: TD3State, batch: Transition, key: Array, *, config: TD3Config,
+                           action_dim: int) -> Array:
+    """a' = clip(μ_φ̄(s') + clip(ε, −c, c), −1, 1), ε ~ N(0, σ̃²): target policy smoothing."""
     target_action = policy_action(state.target_actor_params, batch.next_obs, config=config, action_dim=action_dim)
     noise = jnp.clip(config.target_policy_noise * jax.random.normal(key, target_action.shape, target_action.dtype),
                      -config.target_noise_clip, config.target_noise_clip)
-    next_action = jnp.clip(target_action + noise, -1.0, 1.0)
+    return jnp.clip(target_action + noise, -1.0, 1.0)
+
+
+def critic_targets(state: TD3State, batch: Transition, next_action: Array, *, config: TD3Config) -> Array:
+    """y = r + γ (1 − terminated) min_c Q_ψ̄c(s', a'), a' = ``next_action``; shape (B,).
+
+    ``truncated`` is deliberately unused: a time limit is not a terminal state.
+    """
     next_q = make_critic(config).apply(state.target_critic_params, batch.next_obs, next_action)[..., 0]
     not_done = 1.0 - batch.terminated.astype(jnp.float32)
     return jax.lax.stop_gradient(batch.reward + config.gamma * not_done * next_q.min(axis=-1))
@@ -176,43 +185,54 @@ def actor_loss_fn(actor_params: Any, critic_params: Any, obs: Array, *, config: 
     return -jnp.mean(make_critic(config).apply(critic_params, obs, action)[..., 0, 0])
 
 
+def polyak_targets(state: TD3State, *, config: TD3Config) -> TD3State:
+    """φ̄ ← τ φ + (1 − τ) φ̄ and ψ̄ ← τ ψ + (1 − τ) ψ̄."""
+    return state.replace(
+        target_actor_params=optax.incremental_update(state.actor_params, state.target_actor_params, config.tau),
+        target_critic_params=optax.incremental_update(state.critic_params, state.target_critic_params, config.tau),
+    )
+
+
 def delayed_update(state: TD3State, obs: Array, lr: Array, *, config: TD3Config, action_dim: int) -> TD3State:
     """The actor's gradient step against the (already updated) critics, then both targets' Polyak step."""
     actor_grads = jax.grad(actor_loss_fn)(state.actor_params, state.critic_params, obs, config=config,
                                           action_dim=action_dim)
     actor_params, actor_opt_state = apply_adam(config, actor_grads, state.actor_opt_state, state.actor_params, lr)
-    return state.replace(
-        actor_params=actor_params, actor_opt_state=actor_opt_state,
-        target_actor_params=optax.incremental_update(actor_params, state.target_actor_params, config.tau),
-        target_critic_params=optax.incremental_update(state.critic_params, state.target_critic_params, config.tau),
-    )
+    return polyak_targets(state.replace(actor_params=actor_params, actor_opt_state=actor_opt_state), config=config)
 
 
-def update(state: TD3State, batch: Transition, lr: Array, *, config: TD3Config, action_dim: int
-           ) -> tuple[TD3State, dict[str, Array]]:
-    """One TD3 update on ``batch``: the critics, then (every ``policy_delay``-th) actor and targets."""
+def update(state: TD3State, batch: Transition, lr: Array, *, config: TD3Config, action_dim: int,
+           target_action: Any = None, delayed: Any = None) -> tuple[TD3State, dict[str, Array]]:
+    """One TD3 update on ``batch``: the critics, then (every ``policy_delay``-th) actor and targets.
+
+    ``target_action(state, batch, key) -> a'`` (default :func:`smoothed_target_action`) and
+    ``delayed(state, obs, lr) -> state`` (default :func:`delayed_update`) are the two steps a
+    variant replaces (M2TD3 smooths ω as well, and its actor faces the worst ω candidate)."""
+    target_action = target_action or partial_kw(smoothed_target_action, config=config, action_dim=action_dim)
+    delayed = delayed or partial_kw(delayed_update, config=config, action_dim=action_dim)
     key, noise_key = jax.random.split(state.key)
-    targets = critic_targets(state, batch, noise_key, config=config, action_dim=action_dim)
+    targets = critic_targets(state, batch, target_action(state, batch, noise_key), config=config)
     (critic_loss, mean_q), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
         state.critic_params, batch, targets, config=config)
     critic_params, critic_opt_state = apply_adam(config, critic_grads, state.critic_opt_state, state.critic_params, lr)
     n_updates = state.n_updates + 1
     state = state.replace(critic_params=critic_params, critic_opt_state=critic_opt_state, key=key, n_updates=n_updates)
-    state = jax.lax.cond(n_updates % config.policy_delay == 0,
-                         lambda s: delayed_update(s, batch.obs, lr, config=config, action_dim=action_dim),
-                         lambda s: s, state)
+    state = jax.lax.cond(n_updates % config.policy_delay == 0, lambda s: delayed(s, batch.obs, lr), lambda s: s, state)
     return state, {"loss": critic_loss, "mean_q": mean_q}
 
 
 def train_phase(state: TD3State, buffer: ReplayBuffer, progress: Array, *, n_updates: int, config: TD3Config,
-                action_dim: int) -> tuple[TD3State, dict[str, Array]]:
-    """``n_updates`` updates in a ``lax.scan``, each on a fresh uniform batch sampled inside the scan."""
+                action_dim: int, step: Any = None) -> tuple[TD3State, dict[str, Array]]:
+    """``n_updates`` updates in a ``lax.scan``, each on a fresh uniform batch sampled inside the scan.
+
+    ``step(state, batch, lr) -> (state, metrics)`` is one update (default :func:`update`)."""
     lr = learning_rate(config, progress)
+    step = step or partial_kw(update, config=config, action_dim=action_dim)
 
     def body(carry: TD3State, _):
         key, sample_key = jax.random.split(carry.key)
         batch = replay_gather(buffer, replay_sample_indices(buffer, sample_key, (config.batch_size,)))
-        return update(carry.replace(key=key), batch, lr, config=config, action_dim=action_dim)
+        return step(carry.replace(key=key), batch, lr)
 
     state, metrics = jax.lax.scan(body, state, None, length=n_updates)
     return state, jax.tree.map(jnp.mean, metrics)
@@ -315,6 +335,7 @@ class TD3(ActorCriticAgent):
 
 
 __all__ = [
-    "CONFIGS", "TD3", "TD3Config", "TD3State", "actor_loss_fn", "behaviour_action", "compiled_functions", "critic_loss_fn", "critic_targets",
-    "delayed_update", "init", "native_policy", "native_program", "policy_action", "train_phase", "update",
+    "CONFIGS", "TD3", "TD3Config", "TD3State", "actor_loss_fn", "behaviour_action", "compiled_functions", "critic_loss_fn",
+    "critic_targets", "delayed_update", "init", "native_policy", "native_program", "policy_action", "polyak_targets",
+    "smoothed_target_action", "train_phase", "update",
 ]

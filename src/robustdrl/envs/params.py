@@ -333,6 +333,8 @@ def _all_sets() -> dict[str, UncertaintySet]:
         *_rrls_sets("HalfCheetah", "friction_scale", (0.1, 4.0), [("torso", 0.1, 7.0), ("bthigh", 0.1, 3.0)])[1:],
         UncertaintySet("cartpole-2d", "CartPole", (("pole_length", 0.5, 2.0), ("pole_mass", 0.05, 0.5)),
                        "robustdrl: the paper's pole-length range x pole mass 0.5-5x nominal"),
+        UncertaintySet("pendulum-2d", "Pendulum", (("mass", 0.5, 2.0), ("length", 0.5, 2.0)),
+                       "robustdrl: pendulum mass x length, each 0.5-2x nominal (the paper's range)"),
         UncertaintySet("acrobot-2d", "Acrobot", (("link_length_1", 0.5, 2.0), ("link_mass_1", 0.5, 2.0)),
                        "robustdrl: the paper's link-length range x link 1 mass 0.5-2x nominal"),
     ]

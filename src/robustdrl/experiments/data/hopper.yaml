@@ -3,7 +3,7 @@
 # The paper states neither the training length nor the number of seeds: we use RL Zoo's 1M steps
 # and 3 seeds. Expect hours per cell on a CPU; --quick is a smoke test, not a result.
 name: hopper
-description: TQC (alpha in {0, 1, 2, 3, 4, 5}, continuous-paper config) vs SAC, TD3 and domain randomisation over hopper-2d, mass_scale 0.5-2.0
+description: TQC (alpha in {0, 1, 2, 3, 4, 5}, continuous-paper config) vs SAC, TD3, domain randomisation, M2TD3 and RARL over hopper-2d, mass_scale 0.5-2.0
 envs: [Hopper-v5]
 seeds: [0, 1, 2]
 steps: 1000000
@@ -32,6 +32,16 @@ algos:
     label: dr-hopper-2d
     alpha: [2]
     randomize: hopper-2d
+  # The adversarial robust-RL methods over the same set: M2TD3 (Tanabe et al. 2022) and RARL
+  # (Pinto et al. 2017; TD3 players, the adversary setting the set's parameters every step).
+  - algo: m2td3
+    config: m2td3
+    label: hopper-2d
+    overrides: {uncertainty: hopper-2d}
+  - algo: rarl
+    config: rarl
+    label: hopper-2d
+    overrides: {uncertainty: hopper-2d}
 quick:
   seeds: [0]
   steps: 11000                  # learning starts at 10000: about 1000 updates
@@ -47,7 +57,9 @@ tiers:
       tqc-default critics (sb3-contrib's TQC defaults: 2 critics of 256:256, 25 atoms, lr 3e-4)
       instead of the paper's five 512:512:512 critics, SAC on sb3's defaults (sac-default), and
       150k steps instead of 1M, so that a cell takes under an hour on one CPU core; TQC at
-      alpha in [0, 2, 5] only. TD3 runs on sb3's TD3 defaults (td3-default) at both tiers. TD3 runs on sb3's TD3 defaults (td3-default) at both tiers.
+      alpha in [0, 2, 5] only. TD3 and RARL's players run on sb3's TD3 defaults (td3-default) at
+      both tiers; M2TD3 on the same TD3 settings with its own (m2td3-sb3), as its public defaults
+      start learning at 100k steps, two thirds of this budget.
     steps: 150000
     alpha: [0, 2, 5]
-    configs: {tqc: tqc-default, sac: sac-default}
+    configs: {tqc: tqc-default, sac: sac-default, m2td3: m2td3-sb3}

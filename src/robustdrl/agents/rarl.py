@@ -1,0 +1,221 @@
+"""RARL (Pinto et al. 2017, "Robust Adversarial Reinforcement Learning", ICML) with TD3 players:
+a protagonist trained against an adversary that is rewarded with the negated reward, the two
+updated in alternating turns (the paper's Algorithm 1).
+
+The adversary sets the physics parameters of an uncertainty set Ω at every step (the form of
+RRLS and TC-RMDP, Zouitine et al. 2024), rather than Pinto et al.'s bounded forces on named bodies:
+its power is then exactly the set every method here is trained on and evaluated over (M2TD3's, the
+field's protocol), and there is no force bound to tune. Both players are TD3 agents
+(:mod:`robustdrl.agents.td3`) with the same config:
+
+- the protagonist μ(s) → a, on (s, a, r, s');
+- the adversary ν(s) → ω ∈ Ω (tanh-squashed, rescaled to Ω's box, so ω never leaves Ω), on
+  (s, ω, −r, s'): the game is zero-sum.
+
+Every step, both act (each with its exploration noise; uniformly before ``learning_starts``), the
+adversary's ω is written into the env and the protagonist's action is taken. The replay buffer
+stores the joint action [a, ω] once; each player's updates see its own part. The env steps are in
+turns of ``alternate_every``: in the protagonist's turns only the protagonist is updated (the
+adversary fixed), in the adversary's turns only the adversary (Algorithm 1's alternation, with one
+update per env step as TD3). Evaluation uses the protagonist alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from jax import Array
+
+from robustdrl.agents import td3
+from robustdrl.agents.base import OffPolicyLoop, compiled_first
+from robustdrl.agents.m2td3 import OmegaBox, training_box
+from robustdrl.agents.soft_actor_critic import partial_kw, scale_to_box
+from robustdrl.configs import require
+from robustdrl.errors import InvalidInputError
+from robustdrl.randomize import ChosenPhysicsEnv
+from robustdrl.replay import ReplayBuffer, Transition
+
+PLAYERS = ("protagonist", "adversary")
+
+
+@dataclass(frozen=True)
+class RARLConfig(td3.TD3Config):
+    """TD3's fields (``td3-default``'s values, for both players), the uncertainty set Ω the
+    adversary acts in (``uncertainty``: a named set or ``NAME=LOW:HIGH`` boxes) and the length of
+    a turn, ``alternate_every`` env steps (default 1000, one Hopper episode at most)."""
+
+    uncertainty: str = ""
+    alternate_every: int = 1000
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        require(self.alternate_every >= 1, f"alternate_every must be >= 1, got {self.alternate_every}")
+
+
+CONFIGS: dict[str, RARLConfig] = {"rarl": RARLConfig()}
+
+
+@struct.dataclass
+class RARLState(td3.TD3State):
+    """The protagonist's TD3 state (so the evaluation policy is ``actor_params``) and the adversary's."""
+
+    adversary: td3.TD3State
+
+
+def init(key: Array, obs_dim: int, action_dim: int, omega_dim: int, config: RARLConfig) -> RARLState:
+    protagonist_key, adversary_key = jax.random.split(key)
+    protagonist = td3.init(protagonist_key, obs_dim, action_dim, config)
+    return RARLState(**{f.name: getattr(protagonist, f.name) for f in dataclasses.fields(td3.TD3State)},
+                     adversary=td3.init(adversary_key, obs_dim, omega_dim, config))
+
+
+def protagonist_view(batch: Transition, action_dim: int) -> Transition:
+    """The protagonist's transitions (s, a, r, s')."""
+    return batch._replace(action=batch.action[:, :action_dim])
+
+
+def adversary_view(batch: Transition, action_dim: int) -> Transition:
+    """The adversary's transitions (s, ω, −r, s'): the negated reward."""
+    return batch._replace(action=batch.action[:, action_dim:], reward=-batch.reward)
+
+
+def player_state(state: RARLState, player: str) -> td3.TD3State:
+    if player == "adversary":
+        return state.adversary
+    return td3.TD3State(**{f.name: getattr(state, f.name) for f in dataclasses.fields(td3.TD3State)})
+
+
+def with_player_state(state: RARLState, player: str, new: td3.TD3State) -> RARLState:
+    if player == "adversary":
+        return state.replace(adversary=new)
+    return state.replace(**{f.name: getattr(new, f.name) for f in dataclasses.fields(td3.TD3State)})
+
+
+def train_phase(state: RARLState, buffer: ReplayBuffer, progress: Array, *, player: str, n_updates: int,
+                config: RARLConfig, action_dim: int, omega_dim: int) -> tuple[RARLState, dict[str, Array]]:
+    """``n_updates`` TD3 updates of ``player`` on its view of the buffer; the other player unchanged."""
+    view = protagonist_view if player == "protagonist" else adversary_view
+    dim = action_dim if player == "protagonist" else omega_dim
+
+    def step(s, batch, lr):
+        return td3.update(s, view(batch, action_dim), lr, config=config, action_dim=dim)
+
+    new, metrics = td3.train_phase(player_state(state, player), buffer, progress, n_updates=n_updates, config=config,
+                                   action_dim=dim, step=step)
+    return with_player_state(state, player, new), metrics
+
+
+def behaviour_action(actor_params: Any, adversary_params: Any, obs: Array, key: Array, *, config: RARLConfig,
+                     action_dim: int, omega_dim: int) -> Array:
+    """The joint action [a, u] in [−1, 1]: both players' noisy actions (u rescales to ω ∈ Ω)."""
+    protagonist_key, adversary_key = jax.random.split(key)
+    action = td3.behaviour_action(actor_params, obs, protagonist_key, config=config, action_dim=action_dim)
+    push = td3.behaviour_action(adversary_params, obs, adversary_key, config=config, action_dim=omega_dim)
+    return jnp.concatenate([action, push], axis=-1)
+
+
+def turn(step: int, config: RARLConfig) -> str:
+    """Whose turn the env steps from ``step`` on are: the protagonist's first."""
+    return PLAYERS[(step // config.alternate_every) % 2]
+
+
+@functools.lru_cache(maxsize=16)
+def compiled_functions(config: RARLConfig, obs_dim: int, action_dim: int, omega_dim: int) -> tuple[Any, ...]:
+    """The jitted host-side calls: policy, joint behaviour action, each player's training phase, init."""
+
+    # Only the two actors' parameters: the smallest pytree keeps the per-env-step dispatch cheap.
+    def behaviour(actor_params, adversary_params, obs, base_key, step):
+        return behaviour_action(actor_params, adversary_params, obs, jax.random.fold_in(base_key, step), config=config,
+                                action_dim=action_dim, omega_dim=omega_dim)
+
+    phases = {player: jax.jit(partial_kw(train_phase, player=player, n_updates=config.updates_per_phase, config=config,
+                                         action_dim=action_dim, omega_dim=omega_dim), donate_argnums=0)
+              for player in PLAYERS}
+    return (jax.jit(partial_kw(td3.policy_action, config=config, action_dim=action_dim)), jax.jit(behaviour), phases,
+            jax.jit(lambda key: init(key, obs_dim, action_dim, omega_dim, config)))
+
+
+class RARL(td3.TD3):
+    """RARL with TD3 players over an uncertainty set, in Stable-Baselines3's shape.
+
+    >>> model = RARL("Hopper-v5", uncertainty="hopper-2d")
+    >>> model.learn(1_000_000)
+
+    Args:
+      env: a Gymnasium env id or an env from :func:`robustdrl.make_env` (its physics must be
+        perturbable) with a bounded 1-D ``Box`` action space.
+      uncertainty (a config field, as a keyword): the set Ω the adversary acts in.
+      config: a name in :data:`CONFIGS`, a :class:`RARLConfig`, or None (``rarl``).
+      The rest as :class:`~robustdrl.agents.td3.TD3`.
+    """
+
+    algo = "rarl"
+    algo_label = "RARL"
+    config_class = RARLConfig
+    named_configs = CONFIGS
+
+    def __init__(self, env: Any, alpha: float = 0.0, penalize: str = "both", seed: int = 0,
+                 config: str | RARLConfig | None = None, **kwargs: Any) -> None:
+        if kwargs.get("randomize"):
+            raise InvalidInputError("RARL's adversary chooses the training physics in its uncertainty set: "
+                                    "randomize does not apply (use --uncertainty)")
+        super().__init__(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **kwargs)
+
+    @staticmethod
+    def default_config_name(env_id: str | None) -> str:
+        return "rarl"
+
+    def _build(self) -> None:
+        self.uncertainty = training_box(self)
+        self.box = OmegaBox.of(self.uncertainty)
+        if self.env is not None and not isinstance(self.env, ChosenPhysicsEnv):
+            self.env = ChosenPhysicsEnv(self.env, self.uncertainty)
+        action_dim = self._build_box()
+        self._mean_action, self._sample, self._phases, self._init = compiled_functions(
+            self.config, self.obs_shape[0], action_dim, self.box.dim)
+
+    def _action_spec(self) -> tuple[tuple[int, ...], Any]:
+        return (self.action_dim + self.box.dim,), jnp.float32  # the stored joint [a, u]
+
+    def _random_action(self, rng: np.random.Generator, n_envs: int) -> np.ndarray:
+        return rng.uniform(-1.0, 1.0, size=(n_envs, self.action_dim + self.box.dim)).astype(np.float32)
+
+    def _behaviour_action(self, obs: np.ndarray, loop: OffPolicyLoop, key: Array) -> np.ndarray:
+        return np.asarray(self._sample(self.state.actor_params, self.state.adversary.actor_params, obs, key,
+                                       self.num_timesteps))
+
+    def _env_action(self, action: np.ndarray) -> np.ndarray:
+        """The adversary's part sets this step's physics; the protagonist's is the env's action."""
+        low, high = np.asarray(self.box.low), np.asarray(self.box.high)
+        omega = np.clip(scale_to_box(np.asarray(action[self.action_dim:], np.float64), low, high), low, high)
+        self.env.choose(dict(zip(self.box.names, omega.tolist(), strict=True)))
+        return scale_to_box(np.asarray(action[:self.action_dim], np.float32), self._low, self._high)
+
+    def _run_train_phase(self, buffer: ReplayBuffer, start_step: int, end_step: int) -> dict[str, Any]:
+        player = turn(start_step, self.config)
+        phase = self._phases[player]
+        progress = self._progress_remaining(end_step)
+        if not getattr(self, f"_{player}_compiled", False):
+            self._update_compiled = False
+            compiled_first(self, phase, self.state, buffer, progress)
+            setattr(self, f"_{player}_compiled", True)
+        self.state, metrics = phase(self.state, buffer, progress)
+        return {**metrics, "adversary_turn": float(player == "adversary")}
+
+    def adversary_physics(self, obs: Any) -> dict[str, float]:
+        """The adversary's (noise-free) choice of physics at observation ``obs``."""
+        u = td3.policy_action(self.state.adversary.actor_params, jnp.asarray(obs, jnp.float32)[None], config=self.config,
+                              action_dim=self.box.dim)[0]
+        omega = scale_to_box(np.asarray(u, np.float64), np.asarray(self.box.low), np.asarray(self.box.high))
+        return dict(zip(self.box.names, omega.tolist(), strict=True))
+
+
+__all__ = ["CONFIGS", "PLAYERS", "RARL", "RARLConfig", "RARLState", "adversary_view", "behaviour_action",
+           "compiled_functions", "init", "protagonist_view", "train_phase", "turn"]

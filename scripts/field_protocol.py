@@ -56,6 +56,19 @@ AGENTS = {
         ("TQC α = 5", "", "hopper/tqc-a5-s{s}", "hopper-cpu/cells/Hopper-v5__tqc__tqc-default__a5__both__s{s}"),
         ("TQC α = 2 + DR", "hopper-2d", "hopper/tqc-a2-dr-s{s}",
          "hopper-cpu/cells/Hopper-v5__tqc__dr-hopper-2d__a2__both__s{s}"),
+        ("M2TD3", "hopper-2d", "hopper/m2td3-s{s}", "hopper-cpu/cells/Hopper-v5__m2td3__hopper-2d__a0__none__s{s}"),
+        ("RARL", "hopper-2d", "hopper/rarl-s{s}", "hopper-cpu/cells/Hopper-v5__rarl__hopper-2d__a0__none__s{s}"),
+    ],
+    # The shipped Walker2d and HalfCheetah agents (trained at nominal physics) on those envs' sets.
+    "Walker2d": [
+        ("SAC", "", "walker2d/sac-s{s}", "walker2d-cpu/cells/Walker2d-v5__sac__sac-default__a0__none__s{s}"),
+        *[(f"TQC α = {a}", "", f"walker2d/tqc-a{a}-s{{s}}", f"walker2d-cpu/cells/Walker2d-v5__tqc__tqc-default__a{a}__both__s{{s}}")
+          for a in (0, 2, 5)],
+    ],
+    "HalfCheetah": [
+        ("SAC", "", "halfcheetah/sac-s{s}", "halfcheetah-cpu/cells/HalfCheetah-v5__sac__sac-default__a0__none__s{s}"),
+        *[(f"TQC α = {a}", "", f"halfcheetah/tqc-a{a}-s{{s}}",
+           f"halfcheetah-cpu/cells/HalfCheetah-v5__tqc__tqc-default__a{a}__both__s{{s}}") for a in (0, 0.5, 2)],
     ],
 }
 
@@ -111,7 +124,7 @@ def read_grids(set_name: str) -> pd.DataFrame:
                       for f in files], ignore_index=True)
 
 
-def tabulate(set_name: str, reference: str) -> pd.DataFrame:
+def tabulate(set_name: str, reference: str | None) -> tuple[pd.DataFrame, str]:
     grids = read_grids(set_name)
     order = [label for label, *_ in AGENTS[UNCERTAINTY_SETS[set_name].env]]
     scores = grid_scores(grids)
@@ -119,6 +132,8 @@ def tabulate(set_name: str, reference: str) -> pd.DataFrame:
     scores = scores.sort_values(["agent", "seed"])
     scores["agent"] = scores["agent"].astype(str)
     summary = seed_summary(scores)
+    if reference is None:  # M2TD3 as in the field's tables, once its grids exist
+        reference = "M2TD3" if "M2TD3" in set(summary["agent"]) else "TD3 + DR"
     if {"TD3", reference} <= set(summary["agent"]):
         summary = normalized_table(summary, "TD3", reference)
     DOCS.mkdir(parents=True, exist_ok=True)
@@ -131,7 +146,7 @@ def tabulate(set_name: str, reference: str) -> pd.DataFrame:
         heat["algo"] = heat["agent"]  # one panel per agent, titled by its label
         heat["alpha"] = float("nan")
         plot_heatmap(heat, DOCS / f"{set_name}_heatmap.png", coords[0], coords[1])
-    return summary
+    return summary, reference
 
 
 def _ci(row: pd.Series, name: str) -> str:
@@ -161,12 +176,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=FIELD_EPISODES, help="episodes per grid point (M2TD3: 30)")
     parser.add_argument("--workers", type=int, default=1, help="processes sharing each grid")
     parser.add_argument("--only", action="append", help="evaluate only these agent labels")
-    parser.add_argument("--reference", default="TD3 + DR", help="the agent scored 1 (M2TD3 in the field's tables)")
+    parser.add_argument("--reference", default=None,
+                        help="the agent scored 1 (default: M2TD3, as in the field's tables, else TD3 + DR)")
     parser.add_argument("--table-only", action="store_true", help="tabulate the grids already evaluated")
     args = parser.parse_args(argv)
     if not args.table_only:
         evaluate_missing(args.set_name, args.episodes, args.workers, args.only)
-    print(markdown(tabulate(args.set_name, args.reference), read_grids(args.set_name), args.reference))
+    summary, reference = tabulate(args.set_name, args.reference)
+    print(markdown(summary, read_grids(args.set_name), reference))
     return 0
 
 

@@ -174,3 +174,18 @@ def test_iqm_ci_trims_and_handles_degenerate_seeds():
     assert iqm_ci(np.array([500.0, 500.0, 500.0])) == (500.0, 500.0, 500.0)
     single = iqm_ci(np.array([3.0]))
     assert single[0] == 3.0 and np.isnan(single[1]) and np.isnan(single[2])
+
+
+def test_search_table_keeps_a_randomised_agent_apart_from_its_fixed_physics_namesake(tmp_path):
+    from robustdrl.report import search_lines
+
+    base = {"env": "CartPole-v1", "algo": "qrdqn", "alpha": 0.0, "penalize": "both", "set": "cartpole-2d",
+            "episodes": 10, "grid_points": 4, "fresh_episodes": 100, "fresh_ci_low": 0.0, "fresh_ci_high": 1.0,
+            "grid_fresh_ci_low": 0.0, "grid_fresh_ci_high": 1.0, "risk": "mean_std"}
+    rows = [{**base, "seed": seed, "fresh_mean": 100.0 + 400 * bool(dr), "grid_fresh_mean": 100.0 + 400 * bool(dr),
+             "randomize": dr} for seed in (0, 1) for dr in ("", "pole_length=0.5:2")]
+    pd.DataFrame(rows).to_csv(tmp_path / "search.csv", index=False)
+    table = [line for line in search_lines(tmp_path) if line.startswith("| CartPole")]
+    assert len(table) == 2
+    assert any("qrdqn + DR pole_length=0.5:2" in line and "500" in line for line in table)
+    assert any("| qrdqn |" in line and "100" in line for line in table)

@@ -124,6 +124,21 @@ def test_env_state_round_trips_through_a_checkpoint(env_id, tmp_path):
             np.testing.assert_array_equal(source.reset()[0], target.reset()[0])
 
 
+def test_checkpoint_refuses_an_edited_document(tmp_path):
+    """The SHA-256 covers the JSON document too: a header edited into other valid JSON is refused."""
+    from safetensors.numpy import load, save
+
+    path = tmp_path / CHECKPOINT_FILE
+    write_checkpoint(path, {"a": np.arange(10, dtype=np.float32)}, {"loop": {"total_timesteps": 1000}})
+    data = path.read_bytes()
+    header = json.loads(data[8:8 + int.from_bytes(data[:8], "little")])
+    document = json.loads(header["__metadata__"]["robustdrl_checkpoint"])
+    document["loop"]["total_timesteps"] = 2000
+    path.write_bytes(save(load(data), metadata={"robustdrl_checkpoint": json.dumps(document)}))
+    with pytest.raises(CheckpointError, match="SHA-256"):
+        read_checkpoint(path)
+
+
 def test_checkpoint_refuses_truncated_and_altered_files(tmp_path):
     path = tmp_path / CHECKPOINT_FILE
     write_checkpoint(path, {"a": np.arange(100, dtype=np.float32)}, {"note": "x"})

@@ -82,7 +82,7 @@ def test_weights_are_nonnegative_and_sum_to_one(name, m):
 
 @pytest.mark.parametrize("name", sorted(RISK_MEASURES))
 def test_unsorted_atoms_give_the_sorted_value(name):
-    param = {"mean_std": 1.5, **{k: v[1] for k, v in PARAMS.items()}}[name]
+    param = {"mean_std": 1.5, "mean_var": 0.3, **{k: v[1] for k, v in PARAMS.items()}}[name]
     value = float(risk_value(ATOMS, param, name))
     assert value == pytest.approx(float(risk_value(jnp.sort(ATOMS), param, name)), abs=1e-6)
 
@@ -376,4 +376,12 @@ def test_an_unknown_risk_measure_is_named_shortly_in_one_line():
     with pytest.raises(InvalidInputError) as info:
         risk_measure("1" * 5000)
     message = str(info.value)
-    assert "\n" not in message and len(message) < 200 and "allowed: cpw, cvar, mean_std, power, wang" in message
+    assert "\n" not in message and len(message) < 200 and "allowed: cpw, cvar, mean_std, mean_var, power, wang" in message
+
+
+def test_mean_variance_is_the_authors_code_criterion():
+    atoms = jnp.array([1.0, 2.0, 4.0, 9.0])
+    assert float(risk_value(atoms, 0.5, "mean_var")) == pytest.approx(4.0 - 0.5 * 9.5, rel=1e-6)
+    assert float(risk_value(atoms, 0.0, "mean_var")) == float(atoms.mean())
+    with pytest.raises(InvalidInputError, match="γ"):
+        check_risk_param("mean_var", -1.0)

@@ -200,6 +200,21 @@ def test_search_core_spends_at_most_its_budget():
         plan_budget(50, 2, 10)
 
 
+def test_search_never_steps_outside_the_box():
+    # A box whose lower corner scipy's rescaling (real -> [0, 1] -> real) lands an ulp below.
+    low, high = 0.6064266621693958, 2.725635895945711
+    seen = []
+
+    def objective(points, seeds):
+        seen.extend(p["a"] for p in points)
+        return np.array([[p["a"] - low for _ in seeds] for p in points])
+
+    from robustdrl.search import minimize_return
+
+    minimize_return(objective, {"a": (low, high)}, budget=60, episodes_per_candidate=1)
+    assert min(seen) == low and max(seen) <= high
+
+
 # ----------------------------------------------------------------------------------------------
 # Heatmap
 # ----------------------------------------------------------------------------------------------

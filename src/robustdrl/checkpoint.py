@@ -28,7 +28,8 @@ import numpy as np
 from robustdrl.errors import RunFolderError
 
 CHECKPOINT_FILE = "checkpoint.safetensors"
-CHECKPOINT_FORMAT = 1
+# Format 2's SHA-256 covers the arrays and the JSON document; format 1's (still read) the arrays only.
+CHECKPOINT_FORMAT = 2
 _META_KEY = "robustdrl_checkpoint"
 # Wrapper attributes that decide what an env does next (Gymnasium's TimeLimit, OrderEnforcing,
 # PassiveEnvChecker).
@@ -47,12 +48,17 @@ class CheckpointError(RunFolderError):
 # ----------------------------------------------------------------------------------------------
 
 
-def _digest(arrays: Mapping[str, np.ndarray]) -> str:
+def _digest(arrays: Mapping[str, np.ndarray], document: Mapping[str, Any] | None = None) -> str:
+    """SHA-256 of the arrays (names, dtypes, shapes, bytes) and, given, of the document without its
+    ``sha256`` field (canonical JSON), so that neither can be edited into something else that loads."""
     h = hashlib.sha256()
     for name in sorted(arrays):
         value = np.asarray(arrays[name], order="C")
         h.update(f"{name}|{value.dtype.str}|{value.shape}|".encode())
         h.update(value.tobytes())
+    if document is not None:
+        body = {k: v for k, v in document.items() if k != "sha256"}
+        h.update(json.dumps(body, sort_keys=True, allow_nan=False, separators=(",", ":")).encode())
     return h.hexdigest()
 
 
@@ -84,7 +90,8 @@ def write_checkpoint(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], 
     from robustdrl.runs import atomic_write_bytes
 
     arrays = {name: np.asarray(value, order="C") for name, value in arrays.items()}  # keeps 0-d arrays 0-d
-    document = {"format": CHECKPOINT_FORMAT, "sha256": _digest(arrays), **_json_safe(dict(meta))}
+    document = {"format": CHECKPOINT_FORMAT, **_json_safe(dict(meta))}
+    document["sha256"] = _digest(arrays, document)
     atomic_write_bytes(path, save(arrays, metadata={_META_KEY: json.dumps(document, allow_nan=False)}))
 
 
@@ -106,10 +113,11 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dic
     except (SafetensorError, ValueError, KeyError, TypeError, OSError) as exc:
         reason = " ".join(str(exc).split())[:120]
         raise CheckpointError(f"checkpoint {path} is truncated or corrupted ({reason}); {hint}") from None
-    if not isinstance(document, dict) or document.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(document, dict) or document.get("format") not in (1, CHECKPOINT_FORMAT):
         raise CheckpointError(f"checkpoint {path} has an unknown format; {hint}")
-    if document.get("sha256") != _digest(arrays):
-        raise CheckpointError(f"checkpoint {path} is corrupted (its arrays do not match their SHA-256); {hint}")
+    if document.get("sha256") != _digest(arrays, document if document["format"] == CHECKPOINT_FORMAT else None):
+        raise CheckpointError(f"checkpoint {path} is corrupted (its arrays or document do not match their SHA-256); "
+                              f"{hint}")
     return arrays, _json_restore(document)
 
 

@@ -81,7 +81,7 @@ def train(
     alpha: Annotated[float, typer.Option(help="Penalty alpha >= 0 of mean - alpha*std (--risk mean_std).")] = 0.0,
     penalize: Annotated[str, typer.Option(help="Where the penalty applies: none, train, test, both.")] = "both",
     risk: Annotated[str, typer.Option(
-        help="Risk measure of qrdqn/tqc: mean_std (mean - alpha*std), cvar, wang, power, cpw.")] = "mean_std",
+        help="Risk measure of qrdqn/tqc: mean_std (mean - alpha*std), mean_var (mean - gamma*Var, the authors' code), cvar, wang, power, cpw.")] = "mean_std",
     risk_param: Annotated[float | None, typer.Option(
         help="Its parameter: cvar beta in (0, 1]; wang/power eta (< 0 averse); cpw eta >= 0.28 (1: the mean). "
              "For mean_std, another name for --alpha.")] = None,

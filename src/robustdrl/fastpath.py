@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from robustdrl import signals
-from robustdrl.agents import ppo, qrdqn, sac, td3, tqc
+from robustdrl.agents import m2td3, ppo, qrdqn, rarl, sac, td3, tqc
 from robustdrl.agents.program import RunProgram
 from robustdrl.configs import check_alpha, check_penalize, check_seed, config_to_dict
 from robustdrl.envs.native import NativeEnv, make_native
@@ -42,7 +42,7 @@ from robustdrl.randomize import EpisodePhysics, Randomization, make_randomizatio
 from robustdrl.risk import DEFAULT_RISK, check_risk_param
 from robustdrl.tables import result_table
 
-FAST_ALGOS = ("qrdqn", "tqc", "sac", "td3", "ppo")
+FAST_ALGOS = ("qrdqn", "tqc", "sac", "td3", "m2td3", "rarl", "ppo")
 # Where ``--backend auto`` and sweeps take the fast path. TQC, SAC and PPO run on it through
 # ``train_many`` and ``train --backend jax``; auto keeps their host loops so that the shipped
 # experiments' PPO cells (docs/results, pretrained models) are what ``reproduce`` recomputes.
@@ -103,7 +103,7 @@ class SweepResult:
 
 # algo -> its module, which defines ``native_program(env, config, total_timesteps, episode_physics)``
 # (a RunProgram) and ``native_policy(env, config)`` ((state, obs) -> env action).
-ALGORITHM_MODULES = {"qrdqn": qrdqn, "tqc": tqc, "sac": sac, "td3": td3, "ppo": ppo}
+ALGORITHM_MODULES = {"qrdqn": qrdqn, "tqc": tqc, "sac": sac, "td3": td3, "m2td3": m2td3, "rarl": rarl, "ppo": ppo}
 
 
 def _policy(algo: str, env: NativeEnv, config: Any) -> Callable[[Any, jax.Array], jax.Array]:
@@ -253,7 +253,7 @@ def _fast_config(algo: str, env_id: str, config: Any, risk: str | None, override
     if algo == "qrdqn" and not env.discrete:
         raise InvalidInputError(f"QR-DQN needs a discrete action space; {env_id} has continuous actions "
                                 "(use tqc, sac or td3)")
-    if algo in ("tqc", "sac", "td3") and env.discrete:
+    if algo in ("tqc", "sac", "td3", "m2td3", "rarl") and env.discrete:
         raise InvalidInputError(f"{algo.upper()} needs a continuous action space; {env_id} has discrete actions "
                                 "(use qrdqn)")
     cls = agent_class(algo)

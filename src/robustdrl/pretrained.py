@@ -1,4 +1,5 @@
-"""Pretrained agents shipped inside the package: the paper's CartPole and Acrobot agents.
+"""Pretrained agents shipped inside the package: the paper's CartPole and Acrobot agents and the
+MuJoCo agents (Hopper, Walker2d, HalfCheetah) of the ``cpu`` tier.
 
 A shipped model is named ``pretrained:EXPERIMENT/MODEL`` — e.g. ``pretrained:cartpole/qrdqn-a1-s0``
 (QR-DQN, α = 1, full penalisation, seed 0), ``pretrained:cartpole/qrdqn-a3-train-s2`` (the
@@ -7,15 +8,16 @@ run folder is: ``robustdrl.load``, ``Agent.load``, ``evaluate_robustness``, ``ro
 ``robustdrl plot`` (its robustness table from the sweep that made it).
 
 What is stored: only the state the evaluation policy reads (``Agent.policy_fields``: QR-DQN's
-online network and α, PPO's network and observation statistics), as float32 — bit for bit the
+online network and α, PPO's network and observation statistics, the actor of TQC, SAC, TD3,
+M2TD3 and RARL), as float32 — bit for bit the
 trained agent's — in one safetensors file per model whose SHA-256 is recorded in ``index.json`` and
 checked on every load. The index also holds each model's full run description
 (algo, env, α, penalize, seed, config, library versions) and its nominal return, measured from the
 shipped file itself: ``robustdrl evaluate pretrained:NAME`` reproduces it exactly. A loaded
 pretrained agent predicts; it has no replay buffer, optimiser state or critics to continue training.
 
-Made by ``python scripts/make_pretrained.py results/cartpole results/acrobot`` from the sweeps of
-``robustdrl reproduce cartpole`` and ``robustdrl reproduce acrobot``.
+Made by ``python scripts/make_pretrained.py results/STUDY [--cells GLOB]`` from the sweeps of
+``robustdrl reproduce STUDY`` (``cartpole``, ``acrobot``, ``hopper --tier cpu``, ...).
 """
 
 from __future__ import annotations

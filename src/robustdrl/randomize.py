@@ -214,6 +214,10 @@ class EpisodePhysics:
         values = {**self.env.family.defaults(), **dict(self.base), **drawn}
         return {k: jnp.asarray(v, jnp.float32) for k, v in self.env.family.physics(values).items()}
 
+    def with_values(self, values: dict[str, Any]) -> dict[str, jax.Array]:
+        """The physics with the user-facing ``values`` (traced or not) over the run's own."""
+        return self._physics(values)
+
     def _draw(self, key: jax.Array, env_index: Any, episode: Any) -> dict[str, jax.Array]:
         return self._physics(draw(self.randomization, episode_key_from(key, env_index, episode)))
 

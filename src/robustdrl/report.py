@@ -332,7 +332,16 @@ def _training_figure(curves: pd.DataFrame, baselines: set[str], stem: Path, poin
 # Uncertainty sets (evaluation.set and evaluation.search)
 # ----------------------------------------------------------------------------------------------
 
-AGENT_KEYS = ["env", "algo", "alpha", "risk", "penalize"]
+# What identifies an agent in the set and search tables: a domain-randomised agent is not its
+# fixed-physics namesake.
+AGENT_KEYS = ["env", "algo", "alpha", "risk", "penalize", "randomize"]
+
+
+def _with_agent_keys(table: pd.DataFrame) -> pd.DataFrame:
+    """``penalize`` and ``randomize`` filled ("none", ""), the latter added to tables written without it."""
+    table["penalize"] = table["penalize"].fillna("none")
+    table["randomize"] = table["randomize"].fillna("") if "randomize" in table else ""
+    return table
 
 
 def _set_heatmap(results_dir: Path, baselines: set[str], stem: Path) -> list[Path]:
@@ -358,8 +367,7 @@ def _set_grid_worst(results_dir: Path) -> pd.DataFrame | None:
     path = results_dir / "set_results.csv"
     if not path.is_file():
         return None
-    table = with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str}))
-    table["penalize"] = table["penalize"].fillna("none")
+    table = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str})))
     means = table.groupby([*AGENT_KEYS, "seed", *coordinate_columns(table)], dropna=False)["return"].mean()
     return means.groupby([*AGENT_KEYS, "seed"], dropna=False).min().reset_index(name="set_grid_worst")
 
@@ -371,8 +379,7 @@ def search_lines(results_dir: Path) -> list[str]:
         return []
     from robustdrl.evaluation import with_risk_column
 
-    search = with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str}))
-    search["penalize"] = search["penalize"].fillna("none")
+    search = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str})))
     grid = _set_grid_worst(results_dir)
     if grid is not None:
         search = search.merge(grid, on=[*AGENT_KEYS, "seed"], how="left")
@@ -382,15 +389,20 @@ def search_lines(results_dir: Path) -> list[str]:
              f"the worst point of a {int(first['grid_points'])}-per-dimension grid of the same budget; both re-estimated "
              f"on {int(first['fresh_episodes'])} fresh episodes. IQM [95% CI] over seeds.", "",
              "| env | algo | α | penalize | seeds | worst case found by search | worst case on the grid (same budget) |"
-             + (" worst case on the set's grid |" if grid is not None else ""),
+             + (" worst case on the set's grid (in-sample) |" if grid is not None else ""),
              "| --- | --- | ---: | --- | ---: | --- | --- |" + (" --- |" if grid is not None else "")]
     for key, group in search.groupby(AGENT_KEYS, dropna=False, sort=True):
         cells = [_ci_text(group["fresh_mean"]), _ci_text(group["grid_fresh_mean"])]
         if grid is not None:
             cells.append(_ci_text(group["set_grid_worst"]))
         param = f"{key[2]:g}" if key[3] == DEFAULT_RISK else risk_label(key[3], key[2])
-        lines.append(f"| {key[0]} | {key[1]} | {param} | {key[4]} | {len(group)} | " + " | ".join(cells) + " |")
-    return [*lines, "", "Per seed: `search.csv` (the parameters found, both estimates and their CIs).", ""]
+        algo = f"{key[1]} + DR {key[5]}" if key[5] else key[1]
+        lines.append(f"| {key[0]} | {algo} | {param} | {key[4]} | {len(group)} | " + " | ".join(cells) + " |")
+    note = ("Per seed: `search.csv` (the parameters found, both estimates and their CIs). The first two "
+            "columns are re-estimated on fresh episodes; the set's grid column is the minimum of the grid's "
+            "own means (in-sample, so biased low)." if grid is not None else
+            "Per seed: `search.csv` (the parameters found, both estimates and their CIs).")
+    return [*lines, "", note, ""]
 
 
 def _ci_text(values: pd.Series) -> str:

@@ -35,6 +35,9 @@ Every w_m ≥ 0 and Σ w_m = g(1) − g(0) = 1. Parameters follow IQN's and DSAC
   (β raises the low fractions and lowers the high ones), η > 1 S-shaped. β is increasing, so g
   exists, only for η ≥ 0.28; smaller η is refused.
 - ``mean_std`` α ≥ 0: ξ_α above (not a distortion measure).
+- ``mean_var`` γ ≥ 0: mean(θ) − γ · Var(θ), Var the population variance (1/M) of the atoms. It is
+  the criterion of the authors' public QR-DQN code (variance, not the standard deviation the paper
+  writes), for comparing the two; its γ is not the paper's α (γ·Var = α·std only where γ = α / std).
 
 Every measure is a pure function ``value(quantiles, param) -> (...)`` over the last axis; the
 measure's name is static (it selects the program), its parameter an array leaf (so sweeps vmap
@@ -90,6 +93,11 @@ def risk_adjusted_value(quantiles: Array, alpha: float | Array, axis: int = -1) 
     """
     mean = quantile_mean(quantiles, axis=axis)
     return mean - alpha * quantile_std(quantiles, axis=axis)
+
+
+def mean_variance_value(quantiles: Array, gamma: float | Array, axis: int = -1) -> Array:
+    """mean(θ) − γ · Var(θ) over the quantile axis (population variance; γ = 0 is the mean exactly)."""
+    return quantile_mean(quantiles, axis=axis) - gamma * jnp.var(quantiles, axis=axis, ddof=0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -176,6 +184,8 @@ def _finite(p: float) -> str | None:
 RISK_MEASURES: dict[str, RiskMeasure] = {
     "mean_std": RiskMeasure(
         risk_adjusted_value, 0.0, lambda p: None if math.isfinite(p) and p >= 0 else "must be a finite number >= 0", "α"),
+    "mean_var": RiskMeasure(
+        mean_variance_value, 0.0, lambda p: None if math.isfinite(p) and p >= 0 else "must be a finite number >= 0", "γ"),
     "cvar": RiskMeasure(
         distortion_measure(cvar_distortion), 1.0, lambda p: None if 0.0 < p <= 1.0 else "must be in (0, 1]", "β"),
     "wang": RiskMeasure(distortion_measure(wang_distortion), 0.0, _finite),
@@ -231,7 +241,8 @@ def risk_label(risk: str, param: float) -> str:
 
 __all__ = [
     "CPW_MIN_ETA", "DEFAULT_RISK", "RISK_MEASURES", "RiskMeasure", "check_risk_param", "cpw_distortion",
-    "cvar_distortion", "distortion_measure", "distortion_weights", "neutral_param", "power_distortion",
+    "cvar_distortion", "distortion_measure", "distortion_weights", "mean_variance_value", "neutral_param",
+    "power_distortion",
     "quantile_fractions", "quantile_mean", "quantile_std", "register_risk_measure", "risk_adjusted_value",
     "risk_label", "risk_measure", "risk_value", "wang_distortion",
 ]

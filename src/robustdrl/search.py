@@ -163,8 +163,13 @@ def minimize_return(objective: Objective, bounds: Mapping[str, tuple[float, floa
     seeds = [seed + i for i in range(episodes_per_candidate)]
     history: list[dict[str, float]] = []
 
+    lows, highs = np.array([b[0] for b in box]), np.array([b[1] for b in box])
+
     def mean_returns(x: np.ndarray) -> np.ndarray:  # x: (dims, candidates), as scipy's vectorized mode passes it
-        points = [dict(zip(names, map(float, column), strict=True)) for column in np.atleast_2d(x).T]
+        # scipy's rescaling of [0, 1] to the box can land an ulp outside it; an env whose bound is
+        # its valid edge would then refuse the point mid-search.
+        inside = np.clip(np.atleast_2d(x).T, lows, highs)
+        points = [dict(zip(names, map(float, column), strict=True)) for column in inside]
         means = np.asarray(objective(points, seeds), np.float64).mean(axis=1)
         history.extend({**p, "mean": float(m)} for p, m in zip(points, means, strict=True))
         return means

@@ -41,6 +41,7 @@ from jax import Array
 
 from robustdrl.agents import td3
 from robustdrl.agents.base import OffPolicyLoop
+from robustdrl.agents.program import RunProgram
 from robustdrl.agents.soft_actor_critic import partial_kw, scale_to_box
 from robustdrl.configs import require
 from robustdrl.errors import InvalidInputError
@@ -290,6 +291,44 @@ def train_phase(state: M2TD3State, buffer: Any, progress: Array, *, n_updates: i
 
 
 # ----------------------------------------------------------------------------------------------
+# The run on a JAX-native env (the fast path drives it)
+# ----------------------------------------------------------------------------------------------
+
+
+def native_program(env: Any, config: M2TD3Config, total_timesteps: int, episode_physics: Any) -> RunProgram:
+    """M2TD3's run on JAX-native env ``env``: TD3's, with [a, ω] stored, each episode's ω chosen by
+    :func:`begin_episode` and the env stepped at it."""
+    action_dim = env.action_dim
+    box = OmegaBox.of(uncertainty_box(config.uncertainty, env.family, env.env_id))
+
+    def init_state(key, alpha_train, alpha_test):
+        return init(key, env.obs_dim, action_dim, config, box)
+
+    def behaviour(state, obs, key, step):
+        random_key, noise_key = jax.random.split(key)
+        uniform = jax.random.uniform(random_key, (action_dim,), jnp.float32, -1.0, 1.0)
+        noisy = td3.behaviour_action(state.actor_params, obs[None], noise_key, config=config, action_dim=action_dim)[0]
+        return jnp.concatenate([jnp.where(step < config.learning_starts, uniform, noisy), state.omega])
+
+    def train(state, buffer, start, end):
+        progress = td3.progress_remaining(end, 0, total_timesteps)
+        return train_phase(state, buffer, progress, n_updates=config.updates_per_phase, config=config,
+                           action_dim=action_dim, box=box)[0]
+
+    def step_physics(state, action, physics):
+        return episode_physics.with_values(dict(zip(box.names, state.omega, strict=True)))
+
+    def episode_start(state, key, step, last_length):
+        return begin_episode(state, key, step, last_length, config=config, box=box)
+
+    return td3.box_program(env, config, init_state, behaviour, train, total_timesteps, episode_physics,
+                           extra_dim=box.dim, step_physics=step_physics, episode_start=episode_start)
+
+
+native_policy = td3.native_policy
+
+
+# ----------------------------------------------------------------------------------------------
 # User API
 # ----------------------------------------------------------------------------------------------
 
@@ -388,5 +427,5 @@ class M2TD3(td3.TD3):
 
 
 __all__ = ["CONFIGS", "M2TD3", "M2TD3Config", "M2TD3State", "OmegaBox", "begin_episode", "candidates",
-           "compiled_functions", "init", "max_min_update", "refresh_candidates", "smoothed_target_input",
+           "compiled_functions", "init", "max_min_update", "native_policy", "native_program", "refresh_candidates", "smoothed_target_input",
            "train_phase", "update", "worst_candidate"]

@@ -64,6 +64,11 @@ class OffPolicyPieces:
     train_freq: int
     learning_starts: int
     buffer_size: int
+    # Agents that choose their training physics (M2TD3 per episode, RARL's adversary per step):
+    # ``step_physics(state, stored action, physics) -> the physics to step with`` and
+    # ``episode_start(state, key, step, last episode's length) -> state`` before every episode.
+    step_physics: Callable[[Any, jax.Array, Any], Any] | None = None
+    episode_start: Callable[[Any, jax.Array, jax.Array, jax.Array], Any] | None = None
 
 
 def off_policy_program(env: Any, pieces: OffPolicyPieces, total_timesteps: int, episode_physics: Any) -> RunProgram:
@@ -80,25 +85,40 @@ def off_policy_program(env: Any, pieces: OffPolicyPieces, total_timesteps: int, 
     def init(key, alpha_train, alpha_test):
         return pieces.init(jax.random.split(key, 3)[0], alpha_train, alpha_test)
 
+    step_physics = pieces.step_physics or (lambda state, action, physics: physics)
+    chosen = pieces.episode_start is not None  # then the carry counts the episode's steps as well
+
     def begin(state, key, alpha_train, alpha_test, physics):
         _, env_key, loop_key = jax.random.split(key, 3)
         buffer = replay_init(capacity, (env.obs_dim,), pieces.action_shape, pieces.action_dtype)
         env_state, obs = env.reset(env_key, physics)
-        return (state, buffer, env_state, obs, jnp.float32(0.0), loop_key, episode_physics.first(key))
+        drawn = episode_physics.first(key)
+        if chosen:
+            state = pieces.episode_start(state, jax.random.fold_in(loop_key, 2**31), jnp.int32(0),
+                                         jnp.int32(env.max_episode_steps))
+            drawn = (drawn, jnp.int32(0))
+        return (state, buffer, env_state, obs, jnp.float32(0.0), loop_key, drawn)
 
     def env_step(carry, physics):
         state, env_state, obs, episode_return, key, step, drawn = carry
+        if chosen:
+            drawn, length = drawn
         key, act_key, reset_key = jax.random.split(key, 3)
         action = pieces.behaviour(state, obs, act_key, step)
         next_state, next_obs, reward, terminated, truncated = env.step(
-            env_state, pieces.to_env(action), episode_physics.current(drawn, physics))
+            env_state, pieces.to_env(action), step_physics(state, action, episode_physics.current(drawn, physics)))
         done = terminated | truncated
         transition = Transition(obs, action, reward, next_obs, terminated, truncated)
         reset_state, reset_obs = env.reset(reset_key, physics)
         env_state = jax.tree.map(lambda r, n: jnp.where(done, r, n), reset_state, next_state)
         finished_return = episode_return + reward
+        drawn = episode_physics.after(drawn, done)
+        if chosen:
+            state = jax.lax.cond(done, lambda s: pieces.episode_start(s, reset_key, step + 1, length + 1),
+                                 lambda s: s, state)
+            drawn = (drawn, jnp.where(done, 0, length + 1))
         carry = (state, env_state, jnp.where(done, reset_obs, next_obs),
-                 jnp.where(done, 0.0, finished_return), key, step + 1, episode_physics.after(drawn, done))
+                 jnp.where(done, 0.0, finished_return), key, step + 1, drawn)
         return carry, (transition, done, finished_return)
 
     def phase(carry, phase_index, physics, train):

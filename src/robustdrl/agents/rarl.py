@@ -36,10 +36,11 @@ from jax import Array
 from robustdrl.agents import td3
 from robustdrl.agents.base import OffPolicyLoop, compiled_first
 from robustdrl.agents.m2td3 import OmegaBox, training_box
+from robustdrl.agents.program import RunProgram
 from robustdrl.agents.soft_actor_critic import partial_kw, scale_to_box
 from robustdrl.configs import require
 from robustdrl.errors import InvalidInputError
-from robustdrl.randomize import ChosenPhysicsEnv
+from robustdrl.randomize import ChosenPhysicsEnv, uncertainty_box
 from robustdrl.replay import ReplayBuffer, Transition
 
 PLAYERS = ("protagonist", "adversary")
@@ -124,6 +125,46 @@ def behaviour_action(actor_params: Any, adversary_params: Any, obs: Array, key: 
 def turn(step: int, config: RARLConfig) -> str:
     """Whose turn the env steps from ``step`` on are: the protagonist's first."""
     return PLAYERS[(step // config.alternate_every) % 2]
+
+
+def omega_of(action: Array, box: OmegaBox) -> Array:
+    """The adversary's part u ∈ [−1, 1] of a stored joint action, as ω in Ω's box."""
+    low, high = box.arrays()
+    return jnp.clip(scale_to_box(action, low, high), low, high)
+
+
+def native_program(env: Any, config: RARLConfig, total_timesteps: int, episode_physics: Any) -> RunProgram:
+    """RARL's run on JAX-native env ``env``: the joint action stored, the env stepped at the
+    adversary's ω, each training phase updating the player whose turn it is."""
+    action_dim = env.action_dim
+    box = OmegaBox.of(uncertainty_box(config.uncertainty, env.family, env.env_id))
+
+    def init_state(key, alpha_train, alpha_test):
+        return init(key, env.obs_dim, action_dim, box.dim, config)
+
+    def behaviour(state, obs, key, step):
+        random_key, noise_key = jax.random.split(key)
+        uniform = jax.random.uniform(random_key, (action_dim + box.dim,), jnp.float32, -1.0, 1.0)
+        noisy = behaviour_action(state.actor_params, state.adversary.actor_params, obs[None], noise_key, config=config,
+                                 action_dim=action_dim, omega_dim=box.dim)[0]
+        return jnp.where(step < config.learning_starts, uniform, noisy)
+
+    def train(state, buffer, start, end):
+        progress = td3.progress_remaining(end, 0, total_timesteps)
+        phase = {player: partial_kw(train_phase, player=player, n_updates=config.updates_per_phase, config=config,
+                                    action_dim=action_dim, omega_dim=box.dim) for player in PLAYERS}
+        adversary_turn = (start // config.alternate_every) % 2 == 1
+        return jax.lax.cond(adversary_turn, lambda s: phase["adversary"](s, buffer, progress)[0],
+                            lambda s: phase["protagonist"](s, buffer, progress)[0], state)
+
+    def step_physics(state, action, physics):
+        return episode_physics.with_values(dict(zip(box.names, omega_of(action[action_dim:], box), strict=True)))
+
+    return td3.box_program(env, config, init_state, behaviour, train, total_timesteps, episode_physics,
+                           extra_dim=box.dim, step_physics=step_physics)
+
+
+native_policy = td3.native_policy
 
 
 @functools.lru_cache(maxsize=16)
@@ -218,4 +259,5 @@ class RARL(td3.TD3):
 
 
 __all__ = ["CONFIGS", "PLAYERS", "RARL", "RARLConfig", "RARLState", "adversary_view", "behaviour_action",
-           "compiled_functions", "init", "protagonist_view", "train_phase", "turn"]
+           "compiled_functions", "init", "native_policy", "native_program", "omega_of", "protagonist_view", "train_phase",
+           "turn"]

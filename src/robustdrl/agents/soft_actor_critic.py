@@ -379,12 +379,17 @@ def native_program(env: Any, config: SoftActorCriticConfig, head: CriticHead, to
 
 
 def box_program(env: Any, config: ActorCriticConfig, init_state: Any, behaviour: Any, train: Any,
-                total_timesteps: int, episode_physics: Any) -> RunProgram:
+                total_timesteps: int, episode_physics: Any, extra_dim: int = 0, step_physics: Any = None,
+                episode_start: Any = None) -> RunProgram:
     """The shared off-policy run of an actor-critic on a Box-action native env: actions stored in
-    [−1, 1] and rescaled to the env's box for the step, as on the host."""
+    [−1, 1] and rescaled to the env's box for the step, as on the host. ``extra_dim`` columns stored
+    after the action (M2TD3's ω, RARL's adversary action) are not the env's; ``step_physics`` and
+    ``episode_start`` as :class:`~robustdrl.agents.program.OffPolicyPieces`."""
     low, high = float(env.action_low), float(env.action_high)
-    pieces = OffPolicyPieces(init_state, behaviour, train, lambda a: scale_to_box(a, low, high), (env.action_dim,),
-                             jnp.float32, config.train_freq, config.learning_starts, config.buffer_size)
+    dim = env.action_dim
+    pieces = OffPolicyPieces(init_state, behaviour, train, lambda a: scale_to_box(a[..., :dim], low, high),
+                             (dim + extra_dim,), jnp.float32, config.train_freq, config.learning_starts,
+                             config.buffer_size, step_physics, episode_start)
     return off_policy_program(env, pieces, total_timesteps, episode_physics)
 
 

@@ -197,7 +197,12 @@ class TQCHead(soft_actor_critic.CriticHead):
         return pairwise_quantile_huber(q.reshape(batch, n_critics * n_quantiles), targets, taus, self.kappa)
 
     def actor_value(self, q: Array, alpha: Array) -> Array:
-        # (1/C) Σ_c ξ_α(θ_c(s, a)) on the untruncated atoms (or ρ(θ_c) of another measure).
+        """(1/C) Σ_c ξ_α(θ_c(s, a)) on each critic's untruncated atoms (the paper's actor value).
+
+        Another measure is applied the same way, critic by critic and then averaged: for CVaR and
+        the other distortions that is the mean of the per-critic values, not the value of the
+        pooled mixture of all C·M atoms (which can differ: CVaR of a mixture is not the mean of the
+        components' CVaRs)."""
         return risk_value(q, alpha, self.risk).mean(axis=-1)
 
 

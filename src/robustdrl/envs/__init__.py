@@ -8,7 +8,10 @@
 - every MuJoCo env: ``model.body_mass`` and ``model.geom_friction``, always computed from the values
   stored when the env was built (so the nominal model comes back bit for bit), followed by
   ``mj_setConst`` so the model's derived constants (subtree masses, inverse weights the contact
-  solver uses) match the new masses, as if the model had been compiled with them.
+  solver uses) match the new masses. Body inertias keep their as-built values: a model compiled
+  with the new masses would have inertias scaled with them (MuJoCo infers them from the geoms), so
+  a perturbed body here is as heavy but turns as the nominal one does (RRLS and M2TD3 change
+  ``body_mass`` the same way).
 
 The names, units, defaults and ranges live in :mod:`robustdrl.envs.params`, shared with the
 JAX-native environments. MuJoCo's compiler warnings (Gymnasium's HalfCheetah XML uses the deprecated

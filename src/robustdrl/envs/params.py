@@ -329,7 +329,10 @@ def _all_sets() -> dict[str, UncertaintySet]:
     sets = [
         *_rrls_sets("Hopper", "floor_friction_scale", (0.1, 3.0), [("torso", 0.1, 3.0), ("thigh", 0.1, 4.0)]),
         *_rrls_sets("Walker2d", "floor_friction_scale", (0.1, 4.0), [("torso", 0.1, 5.0), ("thigh", 0.1, 6.0)]),
-        UncertaintySet("halfcheetah-1d", "HalfCheetah", (("friction_scale", 0.25, 7.5),), RRLS_SOURCE),
+        # RRLS's HalfCheetah-1 (world friction 0.1-3.0), which is M2TD3's smaller variant
+        # (HalfCheetahv2-1_3); M2TD3's main HalfCheetah-1 (HalfCheetahv2-1_4) spans 0.1-4.0.
+        UncertaintySet("halfcheetah-1d", "HalfCheetah", (("friction_scale", 0.25, 7.5),),
+                       "RRLS HalfCheetah-1 = M2TD3 HalfCheetahv2-1_3 (not M2TD3's main 0.1-4.0 set)"),
         *_rrls_sets("HalfCheetah", "friction_scale", (0.1, 4.0), [("torso", 0.1, 7.0), ("bthigh", 0.1, 3.0)])[1:],
         UncertaintySet("cartpole-2d", "CartPole", (("pole_length", 0.5, 2.0), ("pole_mass", 0.05, 0.5)),
                        "robustdrl: the paper's pole-length range x pole mass 0.5-5x nominal"),

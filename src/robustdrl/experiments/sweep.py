@@ -277,7 +277,6 @@ def rebuild_results(experiment: Experiment, out: Path) -> int:
 
     from robustdrl import runs
     from robustdrl.evaluation import RESULT_COLUMNS, with_risk_column
-    from robustdrl.randomize import make_randomization
 
     # Sweeps with domain-randomised cells add the training distribution ("" for fixed physics).
     randomised = any(c.randomize for c in experiment.cells())
@@ -287,7 +286,7 @@ def rebuild_results(experiment: Experiment, out: Path) -> int:
         folder = out / "cells" / cell.cell_id
         if is_complete(folder):
             table = with_risk_column(read_cell_rows(folder))
-            table["randomize"] = make_randomization(cell.randomize, None).describe() if cell.randomize else ""
+            table["randomize"] = _randomize_text(cell)
             table["cell_id"] = cell.cell_id
             frames.append(table[columns])
     if frames:
@@ -312,7 +311,15 @@ def _search_row(cell: Cell, data: dict[str, Any]) -> dict[str, Any]:
     row.update({f"grid_{k}": v for k, v in data["grid_params"].items()})
     row["grid_fresh_ci_low"], row["grid_fresh_ci_high"] = data["grid_fresh_ci"]
     row["risk"] = cell.risk  # last, as in the results tables
+    row["randomize"] = _randomize_text(cell)
     return row
+
+
+def _randomize_text(cell: Cell) -> str:
+    """The cell's training distribution as the tables show it ("" for fixed physics)."""
+    from robustdrl.randomize import make_randomization
+
+    return make_randomization(cell.randomize, None).describe() if cell.randomize else ""
 
 
 def rebuild_set_results(experiment: Experiment, out: Path) -> None:
@@ -329,7 +336,8 @@ def rebuild_set_results(experiment: Experiment, out: Path) -> None:
         if not is_complete(folder):
             continue
         if (folder / SET_FILE).is_file():
-            frames.append(pd.read_csv(folder / SET_FILE, dtype={"algo": str, "penalize": str}).assign(cell_id=cell.cell_id))
+            frames.append(pd.read_csv(folder / SET_FILE, dtype={"algo": str, "penalize": str})
+                          .assign(randomize=_randomize_text(cell), cell_id=cell.cell_id))
         if (folder / SEARCH_FILE).is_file():
             searches.append(_search_row(cell, json.loads((folder / SEARCH_FILE).read_text())))
     if frames:

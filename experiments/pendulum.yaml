@@ -1,0 +1,1 @@
+../src/robustdrl/experiments/data/pendulum.yaml

@@ -190,3 +190,29 @@ def test_ppo_fast_path_same_seed_same_numbers_on_cartpole():
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     finished = a.curve_returns[~np.isnan(a.curve_returns)]
     assert finished.size > 0 and finished.min() >= 8
+
+
+ADVERSARIAL_TINY = dict(actor_hidden=[16], critic_hidden=[16], batch_size=16, learning_starts=200,
+                        uncertainty="pendulum-2d")
+
+
+def test_m2td3_fast_path_chooses_each_episodes_physics_in_the_set():
+    result = train_many("m2td3", "Pendulum-v1", "m2td3-sb3", seeds=[0, 1], total_timesteps=1000, **ADVERSARIAL_TINY)
+    omega = np.asarray(result.states.omega)  # the physics of each agent's episode in progress (the sixth)
+    assert omega.shape == (2, 2) and np.all((omega >= 0.5) & (omega <= 2.0))
+    assert not np.allclose(omega[0], omega[1])
+    prob = np.asarray(result.states.omega_prob)
+    np.testing.assert_allclose(prob.sum(axis=1), 1.0, rtol=1e-5)
+    assert int(np.asarray(result.states.n_updates)[0]) == 800
+    agent = result.to_agent(0)
+    assert agent.algo == "m2td3" and agent.config.uncertainty == "pendulum-2d"
+
+
+def test_rarl_fast_path_updates_each_player_in_its_turns():
+    result = train_many("rarl", "Pendulum-v1", "rarl", seeds=[0], total_timesteps=1000, alternate_every=200,
+                        **ADVERSARIAL_TINY)
+    # Steps 200-1000 train: the adversary in 200-400 and 600-800, the protagonist in 400-600 and 800-1000.
+    assert int(np.asarray(result.states.n_updates)[0]) == 400
+    assert int(np.asarray(result.states.adversary.n_updates)[0]) == 400
+    with pytest.raises(InvalidInputError, match="continuous"):
+        train_many("rarl", "CartPole-v1", total_timesteps=60, uncertainty="cartpole-2d")

@@ -40,7 +40,8 @@ def test_plot_writes_png_or_pdf(two_files, tmp_path, extension, magic):
     out = tmp_path / "figs" / f"robustness{extension}"
     assert plot_robustness(read_results(list(two_files)), out) == out
     assert out.read_bytes().startswith(magic)
-    assert [p.name for p in out.parent.iterdir()] == [out.name]  # no temporary file left behind
+    # The figure and the data it draws, and no temporary file left behind.
+    assert sorted(p.name for p in out.parent.iterdir()) == sorted([out.name, "robustness.csv"])
 
 
 def test_plot_normalized_and_several_panels(tmp_path):
@@ -149,3 +150,32 @@ def test_failed_plot_keeps_the_previous_figure(two_files, tmp_path):
     with pytest.raises(InvalidInputError):
         plot_robustness(pd.DataFrame(columns=RESULT_COLUMNS), out)
     assert out.read_bytes() == previous
+
+
+def test_robustness_band_is_a_ci_over_seeds_not_episodes(tmp_path):
+    """5 seeds whose means differ widely, every episode of a seed equal: the band is the bootstrap
+    over the 5 seed means (wide), not over the 100 pooled episodes (narrower)."""
+    from scipy import stats
+
+    from robustdrl.plots import plot_robustness
+
+    seed_means = np.array([100.0, 200.0, 300.0, 400.0, 500.0])
+    rows = [{"env": "CartPole-v1", "algo": "qrdqn", "alpha": 1.0, "penalize": "both", "seed": s, "param": "pole_length",
+             "value": v, "episode": e, "return": seed_means[s], "length": 1}
+            for s in range(5) for v in (0.5, 1.0) for e in range(20)]
+    out = plot_robustness(pd.DataFrame(rows), tmp_path / "robustness.png")
+    data = pd.read_csv(out.with_suffix(".csv"))
+    assert len(data) == 2 and set(data["ci_over"]) == {"seeds"} and set(data["seeds"]) == {5}
+    over_seeds = stats.bootstrap((seed_means,), np.mean, n_resamples=2000, method="percentile",
+                                 rng=np.random.default_rng(0)).confidence_interval
+    over_episodes = stats.bootstrap((np.repeat(seed_means, 20),), np.mean, n_resamples=2000, method="percentile",
+                                    rng=np.random.default_rng(0)).confidence_interval
+    width = data["ci_high"] - data["ci_low"]
+    seeds_width, episodes_width = over_seeds.high - over_seeds.low, over_episodes.high - over_episodes.low
+    assert np.allclose(width, seeds_width, rtol=0.15) and episodes_width < 0.6 * seeds_width
+    np.testing.assert_allclose(data["mean"], 300.0)
+    # The band of one agent does not move when another agent joins the figure.
+    other = [{**r, "algo": "ppo", "alpha": float("nan"), "penalize": "none"} for r in rows]
+    both = pd.read_csv(plot_robustness(pd.DataFrame(rows + other), tmp_path / "both.png").with_suffix(".csv"))
+    mine = both[both["algo"] == "qrdqn"].reset_index(drop=True)
+    np.testing.assert_array_equal(mine["ci_low"], data["ci_low"])

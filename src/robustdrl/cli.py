@@ -606,7 +606,7 @@ def report(
     typer.echo(f"wrote {folder / 'report.md'} and its figures in {folder}")
 
 
-REPRODUCIBLE = ("cartpole", "acrobot", "hopper", "walker2d", "halfcheetah", "cartpole_measures", "acrobot_measures")
+REPRODUCIBLE = ("cartpole", "acrobot", "hopper", "walker2d", "halfcheetah", "cartpole_measures", "acrobot_measures", "pendulum")
 # Rough single-machine cost of the full experiments on a 2-core CPU (the paper used one CPU core for
 # 3-6 hours per continuous-control run), said up front so nobody starts one by accident.
 FULL_COST = {

@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import zlib
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -19,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from robustdrl.errors import InvalidInputError
-from robustdrl.evaluation import coordinate_columns, summarize, with_risk_column
+from robustdrl.evaluation import coordinate_columns, with_risk_column
 from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, risk_label
 
 REQUIRED_COLUMNS = ["env", "algo", "alpha", "penalize", "param", "value", "return"]
@@ -121,17 +122,62 @@ def _with_curve_names(table: pd.DataFrame) -> pd.DataFrame:
 _CURVE_KEYS = ["algo", "alpha", "risk", "penalize", "randomize"]
 
 
+def _group_rng(key: tuple, seed: int = 0) -> np.random.Generator:
+    """A generator of its own for one curve point, seeded from the point's key: a band does not
+    change when another agent is added to the figure."""
+    return np.random.default_rng([seed, zlib.crc32(repr(key).encode())])
+
+
+def robustness_data(table: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 2000) -> pd.DataFrame:
+    """What the robustness figure draws, one row per (env, param, agent, value): ``seeds``, the
+    ``mean`` over seeds of each training seed's mean return, and its 95 % percentile-bootstrap CI
+    over seeds (``ci_low``, ``ci_high``; ``ci_over`` = ``seeds``): the seed is the unit, and the
+    episodes within a seed only estimate its mean. A point with a single training seed (or a table
+    without a ``seed`` column: one policy) takes its CI over that seed's episodes (``ci_over`` =
+    ``episodes``). ``*_normalized`` divide each curve by its largest mean in absolute value."""
+    from robustdrl.evaluation import _bootstrap_ci
+
+    table = with_risk_column(_with_curve_names(table))
+    if "randomize" not in table:
+        table["randomize"] = ""
+    table["randomize"] = table["randomize"].fillna("")
+    keys = ["env", "param", *_CURVE_KEYS, "value"]
+    rows = []
+    for key, group in table.groupby(keys, dropna=False, sort=True):
+        if "seed" in group and group["seed"].nunique() > 1:
+            values, over = group.groupby("seed")["return"].mean().to_numpy(np.float64), "seeds"
+        else:
+            values, over = group["return"].to_numpy(np.float64), "episodes"
+        low, high = _bootstrap_ci(values, confidence, n_resamples, _group_rng(key))
+        rows.append({**dict(zip(keys, key, strict=True)), "seeds": int(group["seed"].nunique()) if "seed" in group else 1,
+                     "episodes": len(group), "mean": float(values.mean()), "ci_low": low, "ci_high": high,
+                     "ci_over": over})
+    data = pd.DataFrame(rows)
+    scale = data.groupby(["env", "param", *_CURVE_KEYS], dropna=False)["mean"].transform(lambda m: m.abs().max())
+    scale = scale.where(scale > 0)
+    for column in ("mean", "ci_low", "ci_high"):
+        data[f"{column}_normalized"] = data[column] / scale
+    return data
+
+
 def robustness_figure(table: pd.DataFrame, normalize: bool = False, nominal: float | None = None):
     """The figure of :func:`plot_robustness` (a matplotlib ``Figure`` on an Agg canvas)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    return _robustness_figure(_checked_data(table), normalize, nominal)
 
+
+def _checked_data(table: pd.DataFrame) -> pd.DataFrame:
     missing = [c for c in REQUIRED_COLUMNS if c not in table.columns]
     if missing:
         raise InvalidInputError(f"results lack column(s) {', '.join(missing)}; needs {', '.join(REQUIRED_COLUMNS)}")
     if table.empty:
         raise InvalidInputError("results have no rows")
-    summary = summarize(_with_curve_names(table))
+    return robustness_data(table)
+
+
+def _robustness_figure(summary: pd.DataFrame, normalize: bool, nominal: float | None):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     panels = sorted(summary.groupby(["env", "param"], sort=True).groups)
     ncols = min(3, len(panels))
     nrows = math.ceil(len(panels) / ncols)
@@ -166,11 +212,8 @@ def _draw_robustness_panel(ax, panel: pd.DataFrame, colours: dict[str, str], nor
     for (algo, alpha, risk, penalize, randomize), curve in panel.groupby(_CURVE_KEYS, dropna=False, sort=True):
         curve = curve.sort_values("value")
         x = curve["value"].to_numpy(np.float64)
-        y, low, high = (curve[c].to_numpy(np.float64) for c in ("mean", "ci_low", "ci_high"))
-        if normalize:
-            scale = np.abs(y).max()
-            scale = scale if scale > 0 else np.nan
-            y, low, high = y / scale, low / scale, high / scale
+        suffix = "_normalized" if normalize else ""
+        y, low, high = (curve[c + suffix].to_numpy(np.float64) for c in ("mean", "ci_low", "ci_high"))
         label = _curve_label(algo, alpha, penalize, risk, randomize)
         ax.plot(x, y, marker="o", markersize=3, linewidth=1.5, color=colours[label], label=label)
         ax.fill_between(x, low, high, color=colours[label], alpha=0.2, linewidth=0)
@@ -182,21 +225,25 @@ def _draw_robustness_panel(ax, panel: pd.DataFrame, colours: dict[str, str], nor
 
 def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool = False,
                     nominal: float | None = None) -> Path:
-    """Mean return against the parameter value, one line per (algo, α, risk, penalize), shaded 95 % CI.
+    """Mean return against the parameter value, one line per (algo, α, risk, penalize, randomize),
+    shaded 95 % CI over training seeds (:func:`robustness_data`).
 
     One panel per (env, param); an agent has the same colour in every panel. The training value
     (``nominal``, by default the parameter's nominal value from :mod:`robustdrl.envs.params`) is
     marked with a black star on each curve, as in the paper's figures. ``normalize`` divides each
-    curve (and its CI) by its largest mean in absolute value. Written atomically; the format (PNG or
-    PDF) follows ``out``'s extension.
+    curve (and its CI) by its largest mean in absolute value. The data drawn is written beside the
+    figure as CSV (``out`` with the suffix ``.csv``). Written atomically; the format (PNG or PDF)
+    follows ``out``'s extension.
     """
-    from robustdrl.runs import atomic_write_bytes
+    from robustdrl.runs import atomic_write_bytes, atomic_write_text
 
     out = Path(out)
     fmt = figure_format(out)
+    data = _checked_data(table)
     buffer = io.BytesIO()
-    robustness_figure(table, normalize, nominal).savefig(buffer, format=fmt, dpi=150)
+    _robustness_figure(data, normalize, nominal).savefig(buffer, format=fmt, dpi=150)
     atomic_write_bytes(out, buffer.getvalue())
+    atomic_write_text(out.with_suffix(".csv"), data.to_csv(index=False, float_format="%.6g"))
     return out
 
 

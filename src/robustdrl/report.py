@@ -31,6 +31,7 @@ import io
 import json
 import math
 import os
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -225,10 +226,28 @@ def _new_figure(panels: int, width: float = 5.0, height: float = 3.8):
     return fig, axes
 
 
-def _save_figure(fig, stem: Path) -> list[Path]:
-    """PNG and PDF, each rendered in memory and renamed into place."""
-    from robustdrl.runs import atomic_write_bytes
+def seed_band(per_seed: np.ndarray, key: Any, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over seeds (axis 0 of ``per_seed``, one row per training seed) and its percentile-
+    bootstrap CI over seeds, column by column, from a generator seeded by ``key`` (the curve's own:
+    a band does not change when another curve joins the figure). One seed: no band (NaN)."""
+    per_seed = np.atleast_2d(np.asarray(per_seed, np.float64))
+    mean = per_seed.mean(axis=0)
+    if len(per_seed) < 2:
+        return mean, np.full_like(mean, np.nan), np.full_like(mean, np.nan)
+    rng = np.random.default_rng([0, zlib.crc32(repr(key).encode())])
+    picks = rng.integers(0, len(per_seed), size=(n_resamples, len(per_seed)))
+    resampled = per_seed[picks].mean(axis=1)
+    tail = (1 - confidence) / 2 * 100
+    return mean, np.percentile(resampled, tail, axis=0), np.percentile(resampled, 100 - tail, axis=0)
 
+
+def _save_figure(fig, stem: Path, data: pd.DataFrame | None = None) -> list[Path]:
+    """PNG and PDF, each rendered in memory and renamed into place, and the data drawn as CSV."""
+    from robustdrl.runs import atomic_write_bytes, atomic_write_text
+
+    if data is not None:
+        atomic_write_text(stem.with_suffix(".csv"), data.to_csv(index=False, float_format="%.6g"))
     written = []
     for fmt in ("png", "pdf"):
         buffer = io.BytesIO()
@@ -256,33 +275,45 @@ def _mean_std(frame: pd.DataFrame) -> pd.DataFrame:
     return frame[frame["risk"] == DEFAULT_RISK]
 
 
-def _mean_performance_figure(seeds: pd.DataFrame, baselines: set[str], stem: Path) -> list[Path]:
-    """Grid-mean return against α per algo (mean ± std over seeds); α-free baselines as bands."""
-    panels = sorted(seeds.groupby(["env", "param"]).groups)
-    fig, axes = _new_figure(len(panels))
+def _mean_performance_data(seeds: pd.DataFrame, baselines: set[str]) -> pd.DataFrame:
+    """Per (env, param, algo, α): seeds, the mean over seeds of the grid-mean return and its 95%
+    bootstrap CI over seeds (what the mean-performance figure draws)."""
     seeds = _mean_std(seeds)
+    seeds = seeds[~seeds["penalize"].isin(["train", "test"]) | (seeds["alpha"] == 0)]
+    rows = []
+    for key, group in seeds.groupby(["env", "param", "algo", "alpha"], sort=True, dropna=False):
+        mean, low, high = seed_band(group["grid_mean"].to_numpy(np.float64)[:, None], key)
+        rows.append({**dict(zip(["env", "param", "algo", "alpha"], key, strict=True)), "seeds": len(group),
+                     "mean": float(mean[0]), "ci_low": float(low[0]), "ci_high": float(high[0]),
+                     "baseline": key[2] in baselines})
+    return pd.DataFrame(rows)
+
+
+def _mean_performance_figure(seeds: pd.DataFrame, baselines: set[str], stem: Path) -> list[Path]:
+    """Grid-mean return against α per algo (mean over seeds, 95% CI over seeds); α-free baselines as bands."""
+    data = _mean_performance_data(seeds, baselines)
+    panels = sorted(data.groupby(["env", "param"]).groups)
+    fig, axes = _new_figure(len(panels))
     for ax, (env, param) in zip(axes, panels, strict=False):
-        panel = seeds[(seeds["env"] == env) & (seeds["param"] == param)]
-        main = panel[~panel["penalize"].isin(["train", "test"]) | (panel["alpha"] == 0)]
-        alphas = sorted(main.loc[~main["algo"].isin(baselines), "alpha"].unique())
-        for index, (algo, group) in enumerate(main.groupby("algo", sort=True)):
-            stats = group.groupby("alpha")["grid_mean"].agg(["mean", "std", "count"]).reset_index()
-            stats["std"] = stats["std"].fillna(0.0)
+        panel = data[(data["env"] == env) & (data["param"] == param)]
+        alphas = sorted(panel.loc[~panel["baseline"], "alpha"].unique())
+        for index, (algo, stats) in enumerate(panel.groupby("algo", sort=True)):
             color = f"C{index % 10}"
             if algo in baselines:
-                mean, std = float(stats["mean"].iloc[0]), float(stats["std"].iloc[0])
+                row = stats.iloc[0]
                 span = (min(alphas), max(alphas)) if alphas else (-0.5, 0.5)
-                ax.axhline(mean, color=color, linestyle="--", label=f"{algo} (no α), n={int(stats['count'].iloc[0])}")
-                ax.fill_between(span, mean - std, mean + std, color=color, alpha=0.15, linewidth=0)
+                ax.axhline(row["mean"], color=color, linestyle="--", label=f"{algo} (no α), n={int(row['seeds'])}")
+                ax.fill_between(span, row["ci_low"], row["ci_high"], color=color, alpha=0.15, linewidth=0)
             else:
-                ax.errorbar(stats["alpha"], stats["mean"], yerr=stats["std"], marker="o", capsize=4, color=color,
-                            label=f"{algo}, n={int(stats['count'].max())} seeds")
+                error = np.nan_to_num(np.stack([stats["mean"] - stats["ci_low"], stats["ci_high"] - stats["mean"]]))
+                ax.errorbar(stats["alpha"], stats["mean"], yerr=error, marker="o", capsize=4, color=color,
+                            label=f"{algo}, n={int(stats['seeds'].max())} seeds")
         ax.set_title(f"{env}: mean over the {param} grid")
         ax.set_xlabel("α")
-        ax.set_ylabel("mean return over the grid (mean ± std over seeds)")
+        ax.set_ylabel("mean return over the grid (95% CI over seeds)")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize="small")
-    return _save_figure(fig, stem)
+    return _save_figure(fig, stem, data)
 
 
 def _ablation_rows(table: pd.DataFrame) -> tuple[pd.DataFrame, float] | None:
@@ -300,9 +331,10 @@ def _ablation_rows(table: pd.DataFrame) -> tuple[pd.DataFrame, float] | None:
 def _training_figure(curves: pd.DataFrame, baselines: set[str], stem: Path, points: int = 100,
                      window: int = 10) -> list[Path]:
     """Episode return against env step: each seed smoothed (rolling mean over ``window`` episodes)
-    and interpolated onto a common step grid, then mean ± std over seeds."""
+    and interpolated onto a common step grid, then the mean over seeds and its 95% CI over seeds."""
     envs = sorted(curves["env"].unique())
     fig, axes = _new_figure(len(envs), width=6.0)
+    drawn = []
     for ax, env in zip(axes, envs, strict=False):
         panel = curves[curves["env"] == env]
         for (algo, alpha, risk, penalize), group in panel.groupby(["algo", "alpha", "risk", "penalize"], sort=True):
@@ -316,16 +348,18 @@ def _training_figure(curves: pd.DataFrame, baselines: set[str], stem: Path, poin
                 np.interp(steps, g["step"].to_numpy(np.float64),
                           g["episode_return"].rolling(window, min_periods=1).mean().to_numpy(np.float64))
                 for g in seeds])
-            mean, std = smoothed.mean(axis=0), smoothed.std(axis=0)
+            mean, low, high = seed_band(smoothed, (env, algo, alpha, risk, penalize))
             name = str(algo) if algo in baselines else _label(algo, alpha, penalize, risk)
             (line,) = ax.plot(steps, mean, linewidth=1.5, label=f"{name}, n={len(seeds)}")
-            ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.15, linewidth=0)
+            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.15, linewidth=0)
+            drawn.append(pd.DataFrame({"env": env, "algo": algo, "alpha": alpha, "risk": risk, "penalize": penalize,
+                                       "seeds": len(seeds), "step": steps, "mean": mean, "ci_low": low, "ci_high": high}))
         ax.set_title(f"{env}: training")
         ax.set_xlabel("env step")
-        ax.set_ylabel(f"episode return (rolling {window}, mean ± std over seeds)")
+        ax.set_ylabel(f"episode return (rolling {window}, 95% CI over seeds)")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize="x-small")
-    return _save_figure(fig, stem)
+    return _save_figure(fig, stem, pd.concat(drawn, ignore_index=True) if drawn else None)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -3,7 +3,7 @@
     python scripts/publish_report.py results/hopper-cpu hopper
 
 Runs ``robustdrl report`` into a temporary folder, then copies ``report.md`` (its image links
-renamed) and the PNG figures next to the other results pages.
+renamed), the PNG figures and the CSV data behind them next to the other results pages.
 """
 
 from __future__ import annotations
@@ -31,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
         folder = make_report(args.sweep, Path(scratch) / "report")
         text = (folder / "report.md").read_text()
         figures = sorted(p.name for p in folder.glob("*.png"))
+        for data in sorted(folder.glob("*.csv")):  # the data each figure draws, and the summary tables
+            atomic_write_bytes(DOCS / f"{args.name}_{data.name}", data.read_bytes())
         for figure in figures:
             text = re.sub(rf"\]\({re.escape(figure)}\)", f"]({args.name}_{figure})", text)
             atomic_write_bytes(DOCS / f"{args.name}_{figure}", (folder / figure).read_bytes())

@@ -123,7 +123,7 @@ def test_verdict_compares_best_alpha_with_alpha_zero_and_ppo(report):
     verdict = [line for line in text.splitlines() if line.startswith("- **CartPole-v1, pole_length, qrdqn**")]
     assert len(verdict) == 1
     line = verdict[0]
-    assert "best α = 1 (both)" in line and "vs α = 0" in line and "vs ppo" in line
+    assert "α = 1 (both)" in line and "picked among" not in line  # one α: nothing selected and "vs α = 0" in line and "vs ppo" in line
     best, zero = expected_stats("qrdqn", 1.0, "both")["worst"], expected_stats("qrdqn", 0.0, "both")["worst"]
     assert f"+{fmt(best[0] - zero[0])}" in line
     disjoint = best[1] > zero[2]
@@ -189,3 +189,13 @@ def test_search_table_keeps_a_randomised_agent_apart_from_its_fixed_physics_name
     assert len(table) == 2
     assert any("qrdqn + DR pole_length=0.5:2" in line and "500" in line for line in table)
     assert any("| qrdqn |" in line and "100" in line for line in table)
+
+
+def test_a_verdict_that_picks_among_alphas_says_the_pick_is_in_sample():
+    from robustdrl.report import verdicts
+
+    rows = [{"env": "CartPole-v1", "param": "pole_length", "algo": "qrdqn", "risk": "mean_std", "alpha": a,
+             "penalize": "both", "worst_iqm": w, "worst_ci_low": w - 10, "worst_ci_high": w + 10}
+            for a, w in ((0.0, 100.0), (1.0, 150.0), (3.0, 180.0))]
+    (line,) = verdicts(pd.DataFrame(rows), set())
+    assert "best α = 3 (both; picked among 2 on the same seeds" in line and "optimistic" in line

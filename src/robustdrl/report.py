@@ -480,7 +480,8 @@ def _comparison(best: pd.Series, other: pd.Series, other_name: str) -> str:
 
 def verdicts(summary: pd.DataFrame, baselines: set[str]) -> list[str]:
     """Per (env, param), penalised algo and risk measure: the best parameter (by worst-case IQM)
-    against mean − 0·std (α = 0, the risk-neutral agent) and the baselines."""
+    against mean − 0·std (α = 0, the risk-neutral agent) and the baselines. The selection is
+    in-sample (the same seeds pick the best and compare it), and each verdict says so."""
     lines = []
     for (env, param), panel in summary.groupby(["env", "param"], sort=True):
         base_rows = panel[panel["algo"].isin(baselines)]
@@ -495,8 +496,11 @@ def verdicts(summary: pd.DataFrame, baselines: set[str]) -> list[str]:
                 continue
             best = penalised.loc[penalised["worst_iqm"].idxmax()]
             what = "α" if risk == DEFAULT_RISK else f"{risk} {risk_measure(risk).symbol}"
-            head = (f"- **{env}, {param}, {algo}**: best {what} = {best['alpha']:g} ({best['penalize']}), "
-                    f"worst-case IQM {fmt_ci(best, 'worst')}")
+            # The best is picked on the seeds it is then compared on: say so (in-sample, optimistic).
+            chosen = (f"best {what} = {best['alpha']:g} ({best['penalize']}; picked among {len(penalised)} on "
+                      "the same seeds it is compared on, so the comparison is optimistic for it)"
+                      if len(penalised) > 1 else f"{what} = {best['alpha']:g} ({best['penalize']})")
+            head = f"- **{env}, {param}, {algo}**: {chosen}, worst-case IQM {fmt_ci(best, 'worst')}"
             parts = []
             if not zero.empty:
                 parts.append(_comparison(best, zero.iloc[0], "α = 0"))

@@ -385,3 +385,14 @@ def test_sweep_cell_with_a_corrupted_checkpoint_fails_rather_than_restarting(tmp
     assert not summary.ok
     assert "corrupted" in summary.failures[cell.cell_id]
     assert (partial / CHECKPOINT_FILE).read_bytes() == b"garbage"
+
+
+def test_one_identity_check_names_the_first_difference_randomize_included():
+    from robustdrl.checkpoint import RUN_IDENTITY_KEYS, identity_mismatch
+
+    run = build("sac").describe()
+    stored = json.loads(json.dumps(run))
+    assert identity_mismatch(stored, run, RUN_IDENTITY_KEYS) == ""
+    randomised = {**run, "randomize": {"mass": [0.5, 2.0]}}
+    assert identity_mismatch(stored, randomised, RUN_IDENTITY_KEYS).startswith("randomize None there")
+    assert identity_mismatch(stored, {**run, "seed": 6}, RUN_IDENTITY_KEYS) == "seed 5 there, 6 asked"

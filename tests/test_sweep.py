@@ -101,7 +101,8 @@ def test_cells_units_and_ids(tiny_file):
 
 def test_the_repo_experiment_files_are_the_packaged_ones():
     names = shipped_experiments()
-    assert names == ["acrobot", "acrobot_measures", "cartpole", "cartpole_measures", "halfcheetah", "hopper", "walker2d"]
+    assert names == ["acrobot", "acrobot_measures", "cartpole", "cartpole_measures", "halfcheetah", "hopper", "pendulum",
+                     "walker2d"]
     for name in names:  # experiments/NAME.yaml links to the one packaged file
         assert (REPO / "experiments" / f"{name}.yaml").resolve() == find_experiment(name).resolve(), name
 

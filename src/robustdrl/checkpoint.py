@@ -19,12 +19,13 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from robustdrl.configs import show
 from robustdrl.errors import RunFolderError
 
 CHECKPOINT_FILE = "checkpoint.safetensors"
@@ -119,6 +120,22 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dic
         raise CheckpointError(f"checkpoint {path} is corrupted (its arrays or document do not match their SHA-256); "
                               f"{hint}")
     return arrays, _json_restore(document)
+
+
+# What makes a host run's checkpoint this run's: these keys of ``Agent.describe()`` (the config
+# holds the risk measure and an adversarial trainer's uncertainty set).
+RUN_IDENTITY_KEYS = ("algo", "env_id", "env_params", "alpha", "penalize", "seed", "config", "randomize")
+
+
+def identity_mismatch(stored: Mapping[str, Any], wanted: Mapping[str, Any], keys: Sequence[str] | None = None) -> str:
+    """How a checkpoint's run description ``stored`` differs from the run ``wanted`` ("" if it does
+    not): ``"KEY X there, Y asked"`` for the first differing key of ``keys`` (default: every key).
+    The one test of "is this checkpoint this run's", for the CLI, the sweep workers and the fast path."""
+    wanted = json.loads(json.dumps(wanted, default=str))  # JSON's types, as the checkpoint stores them
+    for key in keys if keys is not None else sorted(set(stored) | set(wanted)):
+        if stored.get(key) != wanted.get(key):
+            return f"{key} {show(stored.get(key))} there, {show(wanted.get(key))} asked"
+    return ""
 
 
 def subtree(arrays: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:

@@ -116,6 +116,8 @@ def train(
     checkpoint there every N steps; if it is killed, rerunning the same command with ``--resume``
     continues from the last checkpoint and ends exactly where the uninterrupted run would.
     """
+    from robustdrl.runs import replace_folder
+
     _check_train_args(steps, seed, checkpoint_every, out, overwrite)
     _pin_cores(cores)
     agent = _build_agent(algo, env, alpha, penalize, seed, config, set_ or [], risk, risk_param, randomize, uncertainty)
@@ -135,7 +137,7 @@ def train(
         elapsed = time.perf_counter() - started
         agent.save(staging)
         (staging / CHECKPOINT_FILE).unlink(missing_ok=True)  # the finished run folder holds no checkpoint
-        _swap_into_place(staging, out)
+        replace_folder(staging, out)  # --out: the old run or the complete new one, never half
     except BaseException:
         if not checkpointed:  # a checkpointed run keeps its folder: --resume continues it
             shutil.rmtree(staging, ignore_errors=True)
@@ -245,13 +247,15 @@ def _resume_or_start(agent: Any, partial: Path, steps: int, resume: bool, use_ja
 
 
 def _checkpoint_mismatch(wanted: dict[str, Any], meta: dict[str, Any], steps: int) -> str:
+    from robustdrl.checkpoint import RUN_IDENTITY_KEYS, identity_mismatch
+
     run = meta.get("run", {})
     risks = [d["config"].get("risk", "mean_std") if isinstance(d.get("config"), dict) else None for d in (run, wanted)]
     if risks[0] != risks[1]:
         return f"--risk {risks[0]} there, {risks[1]} asked"
-    for key in ("algo", "env_id", "env_params", "alpha", "penalize", "seed", "config"):
-        if run.get(key) != wanted.get(key):
-            return f"{key} {run.get(key)!r} there, {wanted.get(key)!r} asked"
+    mismatch = identity_mismatch(run, wanted, RUN_IDENTITY_KEYS)
+    if mismatch:
+        return mismatch
     total = meta.get("loop", {}).get("total_timesteps")
     if total != steps:
         return f"--steps {total} there, {steps} asked"
@@ -279,17 +283,6 @@ def _train_agent(agent: Any, steps: int, use_jax: bool, folder: Path, progress: 
     trained.config_name = agent.config_name
     write_tensorboard(folder, trained.metrics)
     return trained
-
-
-def _swap_into_place(staging: Path, out: Path) -> None:
-    """--out holds either the complete new run or the old one, whenever the process dies."""
-    if out.exists():
-        trash = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old-"))
-        out.rename(trash / "run")
-        staging.rename(out)
-        shutil.rmtree(trash, ignore_errors=True)
-    else:
-        staging.rename(out)
 
 
 def write_tensorboard(folder: Path, metrics: list[dict[str, Any]]) -> None:

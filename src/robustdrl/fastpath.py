@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import functools
 import itertools
-import json
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -467,15 +466,18 @@ def _write_fast_checkpoint(checkpoint: _Checkpoint, finished: list[Any], positio
 def _read_fast_checkpoint(path: Path, identity: dict[str, Any], carry_shapes: list[Any]) -> tuple[list[Any], tuple]:
     """The finished groups' outputs and the current group's (carry, curves, next phase), checked
     to belong to the run ``identity`` describes."""
-    from robustdrl.checkpoint import CheckpointError, read_checkpoint, restore_pytree, subtree
+    from robustdrl.checkpoint import (
+        CheckpointError,
+        identity_mismatch,
+        read_checkpoint,
+        restore_pytree,
+        subtree,
+    )
 
     arrays, meta = read_checkpoint(path)
-    expected = json.loads(json.dumps(identity))
-    stored = meta.get("fast") or {}
-    if stored != expected:
-        differing = sorted(k for k in expected if stored.get(k) != expected[k])
-        raise CheckpointError(f"checkpoint {path} is of another run ({', '.join(differing) or 'format'} differ); "
-                              "delete it to train from step 0")
+    mismatch = identity_mismatch(meta.get("fast") or {}, identity)
+    if mismatch:
+        raise CheckpointError(f"checkpoint {path} is of another run ({mismatch}); delete it to train from step 0")
     try:
         done = int(meta["finished_groups"])
         finished = []

@@ -12,13 +12,15 @@ never sees a half-written file.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import os
 import platform
+import shutil
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -32,6 +34,49 @@ CONFIG_FILE = "config.json"
 MODEL_FILE = "model.safetensors"
 METRICS_FILE = "metrics.csv"
 FORMAT_VERSION = 1
+
+
+def fsync_dir(path: Path) -> None:
+    """Flush a folder's entries (a rename into it) to disk, where the platform allows."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def replace_folder(staging: Path, target: Path) -> None:
+    """Rename the finished folder ``staging`` to ``target`` (beside it); an existing ``target`` is
+    moved aside first and removed after, so ``target`` holds either its old content or the complete
+    new one whenever the process dies. The one stage-then-rename of the library."""
+    staging, target = Path(staging), Path(target)
+    if target.exists():
+        trash = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.old-"))
+        target.rename(trash / "old")
+        staging.rename(target)
+        shutil.rmtree(trash, ignore_errors=True)
+    else:
+        staging.rename(target)
+    fsync_dir(target.parent)
+
+
+@contextlib.contextmanager
+def staged_folder(target: Path, prefix: str | None = None) -> Iterator[Path]:
+    """A fresh hidden folder beside ``target`` to write into; when the block ends without an error
+    it replaces ``target`` (:func:`replace_folder`), otherwise it is removed."""
+    target = Path(target)
+    staging = Path(tempfile.mkdtemp(dir=target.parent, prefix=prefix or f".{target.name}.staging-"))
+    try:
+        yield staging
+        replace_folder(staging, target)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:

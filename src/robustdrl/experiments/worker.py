@@ -18,7 +18,6 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 import time
 import traceback
 from pathlib import Path
@@ -62,19 +61,6 @@ def is_complete(folder: Path) -> bool:
     return isinstance(marker, dict) and marker.get("rows") == rows
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def set_outputs(agent: Any, cell: dict[str, Any]) -> dict[str, str]:
     """The optional uncertainty-set files of a cell: its set's grid and the worst-case search."""
     from robustdrl.envs.params import get_uncertainty_set
@@ -101,9 +87,7 @@ def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, se
     """Stage the run folder + evaluation rows (+ set files) + marker, then rename the folder into place."""
     from robustdrl import runs
 
-    final = cells_dir / cell["cell_id"]
-    staging = Path(tempfile.mkdtemp(dir=cells_dir, prefix=f"{STAGING_PREFIX}{cell['cell_id']}-"))
-    try:
+    with runs.staged_folder(cells_dir / cell["cell_id"], prefix=f"{STAGING_PREFIX}{cell['cell_id']}-") as staging:
         agent.save(staging)
         runs.atomic_write_text(staging / EVALUATION_FILE, table.to_csv(index=False))
         for name, text in (extras or {}).items():
@@ -113,13 +97,6 @@ def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, se
         runs.atomic_write_json(staging / MARKER, {"rows": len(table), "seconds": round(seconds, 3),
                                                    "resumed_from": resumed_from,
                                                    "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
-        if final.exists():  # an incomplete folder (an earlier error.txt): replaced
-            shutil.rmtree(final)
-        os.rename(staging, final)
-        _fsync_dir(cells_dir)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
 
 
 def write_error(cells_dir: Path, cell_id: str, text: str) -> None:
@@ -140,7 +117,7 @@ def _cell_agent(cell: dict[str, Any], checkpoint: Path):
     """The cell's agent: resumed from its checkpoint if one exists (checked to be this cell's run),
     otherwise fresh. A corrupted checkpoint raises: the cell fails, it is not restarted from zero."""
     from robustdrl.agents.base import agent_class
-    from robustdrl.checkpoint import CheckpointError, read_checkpoint
+    from robustdrl.checkpoint import RUN_IDENTITY_KEYS, CheckpointError, identity_mismatch, read_checkpoint
 
     cls = agent_class(cell["algo"])
     agent = cls(cell["env"], alpha=cell["alpha"], penalize=cell["penalize"], seed=cell["seed"],
@@ -148,11 +125,10 @@ def _cell_agent(cell: dict[str, Any], checkpoint: Path):
     if not checkpoint.exists():
         return agent
     _, meta = read_checkpoint(checkpoint)
-    run, wanted = meta.get("run", {}), agent.describe()
-    for key in ("algo", "env_id", "alpha", "penalize", "seed", "config"):
-        if run.get(key) != wanted.get(key):
-            raise CheckpointError(f"checkpoint {checkpoint} is not of this cell ({key} {run.get(key)!r}); "
-                                  "delete it to train the cell from step 0")
+    mismatch = identity_mismatch(meta.get("run", {}), agent.describe(), RUN_IDENTITY_KEYS)
+    if mismatch:
+        raise CheckpointError(f"checkpoint {checkpoint} is not of this cell ({mismatch}); "
+                              "delete it to train the cell from step 0")
     resumed = cls.from_checkpoint(checkpoint)
     resumed.config_name = agent.config_name
     return resumed

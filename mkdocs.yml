@@ -24,6 +24,9 @@ markdown_extensions:
       permalink: true
   - pymdownx.highlight
   - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
 
 hooks:
   - scripts/mkdocs_hooks.py
@@ -60,6 +63,7 @@ nav:
       - Walker2d: results/walker2d.md
       - HalfCheetah: results/halfcheetah.md
       - Uncertainty sets: results/uncertainty_sets.md
+      - "The field's protocol": results/field_protocol.md
       - "Uncertainty sets: worst cases": results/uncertainty_sets/worst_cases.md
       - CartPole report: results/cartpole_report.md
       - Acrobot report: results/acrobot_report.md

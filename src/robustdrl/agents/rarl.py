@@ -192,9 +192,12 @@ class RARL(td3.TD3):
     Args:
       env: a Gymnasium env id or an env from :func:`robustdrl.make_env` (its physics must be
         perturbable) with a bounded 1-D ``Box`` action space.
-      uncertainty (a config field, as a keyword): the set Ω the adversary acts in.
+      alpha: must be 0 (mean critics: no risk penalty).
+      penalize: unused (no penalty).
+      seed: seeds the networks, the exploration, replay sampling, the physics chosen and env resets.
       config: a name in :data:`CONFIGS`, a :class:`RARLConfig`, or None (``rarl``).
-      The rest as :class:`~robustdrl.agents.td3.TD3`.
+      **kwargs: overrides of any :class:`RARLConfig` field, the set ``uncertainty`` among them (a named
+        set or ``NAME=LOW:HIGH`` boxes; required).
     """
 
     algo = "rarl"

@@ -323,7 +323,7 @@ def test_report_names_each_measure(tmp_path):
     folder.mkdir()
     pd.DataFrame(rows).to_csv(folder / "results.csv", index=False)
     text = (make_report(folder) / "report.md").read_text()
-    assert "best cvar β = 0.25" in text and "best α = 1" in text
+    assert "cvar β = 0.25 (both)" in text and "α = 1 (both)" in text  # one parameter each: nothing picked
     assert "| cvar β=0.25 |" in text and "| 1 |" in text
     summary = pd.read_csv(folder / "report" / "summary.csv")
     assert sorted(summary["risk"].unique()) == ["cvar", "mean_std"] and len(summary) == 3

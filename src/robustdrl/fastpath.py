@@ -21,27 +21,38 @@ from __future__ import annotations
 
 import functools
 import itertools
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robustdrl import signals
-from robustdrl.agents import m2td3, ppo, qrdqn, rarl, sac, td3, tqc
+import robustdrl.agents  # noqa: F401  (fills the registry the fast path asks)
+from robustdrl import registry, signals
 from robustdrl.agents.program import RunProgram
 from robustdrl.configs import check_alpha, check_penalize, check_seed, config_to_dict
 from robustdrl.envs.native import NativeEnv, make_native
 from robustdrl.errors import InvalidInputError
 from robustdrl.randomize import EpisodePhysics, Randomization, make_randomization
-from robustdrl.risk import DEFAULT_RISK, check_risk_param
+from robustdrl.risk import DEFAULT_RISK, check_risk_param, risk_params
 from robustdrl.tables import result_table
 
-FAST_ALGOS = ("qrdqn", "tqc", "sac", "td3", "m2td3", "rarl", "ppo")
+
+def _native_module(cls: type) -> Any:
+    """The module of an agent class, if it defines the algorithm's run on a JAX-native env
+    (``native_program(env, config, total_timesteps, episode_physics)`` and ``native_policy(env, config)``)."""
+    module = sys.modules[cls.__module__]
+    return module if hasattr(module, "native_program") and hasattr(module, "native_policy") else None
+
+
+# Asked of the registry: an algorithm joins the fast path by defining its native run in its own file.
+FAST_ALGOS = tuple(name for name, cls in registry.ALGOS.items() if _native_module(cls) is not None)
 # Where ``--backend auto`` and sweeps take the fast path. TQC, SAC and PPO run on it through
 # ``train_many`` and ``train --backend jax``; auto keeps their host loops so that the shipped
 # experiments' PPO cells (docs/results, pretrained models) are what ``reproduce`` recomputes.
@@ -100,14 +111,18 @@ class SweepResult:
 # Each algorithm's run and evaluation policy, defined in its own file
 # ----------------------------------------------------------------------------------------------
 
-# algo -> its module, which defines ``native_program(env, config, total_timesteps, episode_physics)``
-# (a RunProgram) and ``native_policy(env, config)`` ((state, obs) -> env action).
-ALGORITHM_MODULES = {"qrdqn": qrdqn, "tqc": tqc, "sac": sac, "td3": td3, "m2td3": m2td3, "rarl": rarl, "ppo": ppo}
+def _algorithm_module(algo: str) -> Any:
+    """``algo``'s module, which defines ``native_program`` (a RunProgram) and ``native_policy``
+    ((state, obs) -> env action)."""
+    module = _native_module(registry.agent_class(algo))
+    if module is None:
+        raise InvalidInputError(f"the fast path supports algo {', '.join(FAST_ALGOS)}; got {algo!r}")
+    return module
 
 
 def _policy(algo: str, env: NativeEnv, config: Any) -> Callable[[Any, jax.Array], jax.Array]:
     """(agent state, one observation) -> the evaluation policy's env action."""
-    return ALGORITHM_MODULES[algo].native_policy(env, config)
+    return _algorithm_module(algo).native_policy(env, config)
 
 
 def _make_run(algo: str, env: NativeEnv, config: Any, total_timesteps: int,
@@ -122,7 +137,8 @@ def _cached_run(algo: str, env_id: str, config: Any, total_timesteps: int, rando
     """One RunProgram per run description, so that a later call with the same one (the next group
     of a sweep, a resumed run, evaluation's agents) reuses its compiled programs (:func:`_compiled`)."""
     env = make_native(env_id)
-    return ALGORITHM_MODULES[algo].native_program(env, config, total_timesteps, EpisodePhysics(env, randomization, base))
+    return _algorithm_module(algo).native_program(env, config, total_timesteps,
+                                                  EpisodePhysics(env, randomization, base))
 
 
 @functools.lru_cache(maxsize=32)
@@ -170,7 +186,7 @@ def train_many(
     """Train every (seed, α, penalize) combination in one jitted, vmapped program.
 
     Args:
-      algo: one of :data:`FAST_ALGOS` (``qrdqn``, ``tqc``, ``sac``, ``td3``, ``ppo``).
+      algo: one of :data:`FAST_ALGOS` (``qrdqn``, ``tqc``, ``sac``, ``td3``, ``m2td3``, ``rarl``, ``ppo``).
       env_id: a JAX-native env (``CartPole-v1``, ``Acrobot-v1``, ``Pendulum-v1``; see
         :mod:`robustdrl.envs.native`): discrete for QR-DQN, continuous for TQC/SAC, either for PPO.
       config: a named config or config instance, as for the agent classes.
@@ -215,7 +231,7 @@ def train_many(
     base = tuple(env.family.validate(env_params or {}, env_id).items())
     program = _make_run(algo, env, config, total_timesteps, EpisodePhysics(env, randomization, base))
     keys = jnp.stack([jax.random.PRNGKey(a["seed"]) for a in agents])
-    params = [qrdqn.risk_params(a["alpha"], a["penalize"], risk) for a in agents]
+    params = [risk_params(a["alpha"], a["penalize"], risk) for a in agents]
     inputs = (keys, jnp.stack([r.alpha_train for r in params]), jnp.stack([r.alpha_test for r in params]))
     size = len(agents) if group_size is None else group_size
     groups = [slice(i, i + size) for i in range(0, len(agents), size)]
@@ -249,19 +265,24 @@ def _fast_config(algo: str, env_id: str, config: Any, risk: str | None, override
     if algo not in FAST_ALGOS:
         raise InvalidInputError(f"the fast path supports algo {', '.join(FAST_ALGOS)}; got {algo!r}")
     env = make_native(env_id)
-    if algo == "qrdqn" and not env.discrete:
-        raise InvalidInputError(f"QR-DQN needs a discrete action space; {env_id} has continuous actions "
-                                "(use tqc, sac or td3)")
-    if algo in ("tqc", "sac", "td3", "m2td3", "rarl") and env.discrete:
-        raise InvalidInputError(f"{algo.upper()} needs a continuous action space; {env_id} has discrete actions "
-                                "(use qrdqn)")
     cls = agent_class(algo)
+    probe = cls.__new__(cls)  # the class's own check of the env's spaces, as on the host loop
+    probe.env_id = env_id
+    probe._check_spaces(*native_spaces(env))
     config_name, base = resolve_named_config(config, cls.named_configs, cls.config_class, cls.default_config_name(env_id))
     if risk is not None and getattr(cls, "uses_risk", True):
         overrides = {**overrides, "risk": risk}
     elif risk not in (None, DEFAULT_RISK):
         raise InvalidInputError(f"{algo} has no return distribution: risk measures need qrdqn or tqc, got {risk!r}")
     return env, cls, config_name, (replace_config(base, overrides) if overrides else base)
+
+
+def native_spaces(env: NativeEnv) -> tuple[gym.Space, gym.Space]:
+    """The Gymnasium observation and action spaces of a JAX-native env."""
+    observation = gym.spaces.Box(-np.inf, np.inf, (env.obs_dim,), np.float32)
+    if env.discrete:
+        return observation, gym.spaces.Discrete(env.n_actions)
+    return observation, gym.spaces.Box(env.action_low, env.action_high, (env.action_dim,), np.float32)
 
 
 def _fast_agents(cls: Any, algo: str, agents: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -53,6 +53,7 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 from jax import Array
 from jax.scipy.special import ndtr, ndtri
 
@@ -233,6 +234,35 @@ def neutral_param(risk: str) -> float:
     return risk_measure(risk).neutral
 
 
+# ----------------------------------------------------------------------------------------------
+# Where the penalty applies
+# ----------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class RiskParams:
+    """The risk measure's parameter per phase (α for mean − α·std): the parameter where ``penalize``
+    applies, the measure's neutral one (α = 0) elsewhere. Leaves, so they vmap."""
+
+    alpha_train: Array
+    alpha_test: Array
+
+
+def risk_params(alpha: float, penalize: str, risk: str = DEFAULT_RISK) -> RiskParams:
+    """Per-phase parameters of measure ``risk`` at parameter ``alpha`` (checked for that measure):
+    the one penalize → α mapping, for QR-DQN (greedy steps, target, evaluation), TQC (the actor's
+    loss, its training phase) and the fast path of every algorithm."""
+    from robustdrl.configs import check_penalize
+
+    alpha = check_risk_param(risk, alpha)
+    check_penalize(penalize)
+    neutral = neutral_param(risk)
+    return RiskParams(
+        alpha_train=jnp.float32(alpha if penalize in ("train", "both") else neutral),
+        alpha_test=jnp.float32(alpha if penalize in ("test", "both") else neutral),
+    )
+
+
 def risk_label(risk: str, param: float) -> str:
     """``α=1`` for mean − α·std (today's labels), ``cvar β=0.25`` for the others."""
     symbol = risk_measure(risk).symbol
@@ -240,9 +270,9 @@ def risk_label(risk: str, param: float) -> str:
 
 
 __all__ = [
-    "CPW_MIN_ETA", "DEFAULT_RISK", "RISK_MEASURES", "RiskMeasure", "check_risk_param", "cpw_distortion",
+    "CPW_MIN_ETA", "DEFAULT_RISK", "RISK_MEASURES", "RiskMeasure", "RiskParams", "check_risk_param", "cpw_distortion",
     "cvar_distortion", "distortion_measure", "distortion_weights", "mean_variance_value", "neutral_param",
     "power_distortion",
     "quantile_fractions", "quantile_mean", "quantile_std", "register_risk_measure", "risk_adjusted_value",
-    "risk_label", "risk_measure", "risk_value", "wang_distortion",
+    "risk_label", "risk_measure", "risk_params", "risk_value", "wang_distortion",
 ]

@@ -43,18 +43,19 @@ from jax import Array
 
 from robustdrl.agents.base import OffPolicyAgent, OffPolicyLoop, compiled_first
 from robustdrl.agents.program import OffPolicyPieces, RunProgram, off_policy_program
-from robustdrl.configs import check_fields, check_penalize, choice, require
+from robustdrl.configs import check_fields, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.losses import quantile_huber_loss
 from robustdrl.networks import ACTIVATIONS, QuantileQNetwork
 from robustdrl.replay import ReplayBuffer, Transition, replay_gather, replay_sample_indices
 from robustdrl.risk import (
     DEFAULT_RISK,
-    check_risk_param,
+    RiskParams,
     neutral_param,
     quantile_fractions,
     quantile_mean,
     risk_measure,
+    risk_params,
     risk_value,
 )
 
@@ -154,26 +155,6 @@ CONFIGS: dict[str, QRDQNConfig] = {
 # ----------------------------------------------------------------------------------------------
 # Functional core
 # ----------------------------------------------------------------------------------------------
-
-
-@struct.dataclass
-class RiskParams:
-    """The risk measure's parameter per phase (α for mean − α·std): the parameter where ``penalize``
-    applies, the measure's neutral one (α = 0) elsewhere. Leaves, so they vmap."""
-
-    alpha_train: Array
-    alpha_test: Array
-
-
-def risk_params(alpha: float, penalize: str, risk: str = DEFAULT_RISK) -> RiskParams:
-    """Per-phase parameters of measure ``risk`` at parameter ``alpha`` (checked for that measure)."""
-    alpha = check_risk_param(risk, alpha)
-    check_penalize(penalize)
-    neutral = neutral_param(risk)
-    return RiskParams(
-        alpha_train=jnp.float32(alpha if penalize in ("train", "both") else neutral),
-        alpha_test=jnp.float32(alpha if penalize in ("test", "both") else neutral),
-    )
 
 
 @struct.dataclass

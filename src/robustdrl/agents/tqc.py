@@ -47,7 +47,7 @@ from robustdrl.agents.soft_actor_critic import (
 from robustdrl.configs import require
 from robustdrl.errors import InvalidInputError
 from robustdrl.losses import quantile_huber_loss
-from robustdrl.risk import DEFAULT_RISK, neutral_param, quantile_fractions, risk_measure, risk_value
+from robustdrl.risk import DEFAULT_RISK, quantile_fractions, risk_measure, risk_params, risk_value
 
 # The paper's α grids (paper appendix B.1): "α is chosen in {0,1,...,5} for Hopper-v3 and Walker2d-v3
 # whereas values of α are chosen smaller in {0,0.1,0.5,1,1.5,2}" for HalfCheetah-v3.
@@ -266,7 +266,7 @@ class TQC(SoftActorCriticAgent):
     @property
     def effective_alpha(self) -> float:
         """The actor's parameter: α (or β, η), the measure's neutral one with ``penalize="none"``."""
-        return neutral_param(self.config.risk) if self.penalize == "none" else self.alpha
+        return float(risk_params(self.alpha, self.penalize, self.config.risk).alpha_train)
 
     @staticmethod
     def default_config_name(env_id: str | None) -> str:

@@ -121,7 +121,7 @@ def test_unknown_option_is_one_line(capsys):
 
 def test_backend_jax_trains_ppo_on_the_fast_path(tmp_path, capsys):
     out = tmp_path / "ppo"
-    args = ["train", "--algo", "ppo", "--env", "CartPole-v1", "--steps", "64", "--backend", "jax", "--out", str(out),
+    args = ["train", "--algo", "ppo", "--env", "CartPole-v1", "--steps", "64", "--loop", "jax", "--out", str(out),
             "--no-progress", "--set", "n_envs=4", "--set", "n_steps=16", "--set", "n_epochs=1",
             "--set", "batch_size=32", "--set", "hidden=[16]"]
     assert run(args) == 0
@@ -133,5 +133,14 @@ def test_backend_jax_trains_ppo_on_the_fast_path(tmp_path, capsys):
 
 def test_backend_jax_needs_a_native_env(tmp_path, capsys):
     out = tmp_path / "h"
-    assert run(["train", "--algo", "tqc", "--env", "Hopper-v5", "--backend", "jax", "--steps", "10", "--out", str(out)]) == 2
+    assert run(["train", "--algo", "tqc", "--env", "Hopper-v5", "--loop", "jax", "--steps", "10", "--out", str(out)]) == 2
     assert "JAX-native" in one_line_error(capsys) and not out.exists()
+
+
+def test_the_old_backend_spelling_still_works_with_a_deprecation_message(tmp_path, capsys):
+    out = tmp_path / "h"
+    assert run(["train", "--algo", "tqc", "--env", "Hopper-v5", "--backend", "jax", "--steps", "10", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--backend is deprecated here; use --loop jax" in err and "JAX-native" in err and not out.exists()
+    assert run(["train", "--loop", "jax", "--backend", "jax", "--out", str(out)]) == 2
+    assert "give --loop only" in capsys.readouterr().err

@@ -158,7 +158,7 @@ def test_checkpoint_refuses_truncated_and_altered_files(tmp_path):
 # ----------------------------------------------------------------------------------------------
 
 TRAIN = ["train", "--algo", "sac", "--env", "Pendulum-v1", "--config", "sac-default", "--steps", "600",
-         "--seed", "2", "--backend", "gymnasium", "--no-progress", "--set", "learning_starts=100",
+         "--seed", "2", "--loop", "gymnasium", "--no-progress", "--set", "learning_starts=100",
          "--set", "batch_size=32", "--set", "actor_hidden=[32,32]", "--set", "critic_hidden=[32,32]"]
 
 
@@ -220,7 +220,7 @@ def test_cli_refuses_a_corrupted_checkpoint_and_keeps_it(tmp_path, capsys):
 @pytest.mark.slow  # a child process signalled or killed mid-run: the second tier
 def test_cli_fast_path_killed_by_sigkill_resumes_exactly(tmp_path):
     fast = ["train", "--algo", "qrdqn", "--env", "CartPole-v1", "--config", "cartpole", "--alpha", "1",
-            "--steps", "6000", "--seed", "1", "--backend", "jax", "--no-progress", "--set", "learning_starts=1000"]
+            "--steps", "6000", "--seed", "1", "--loop", "jax", "--no-progress", "--set", "learning_starts=1000"]
     assert run([*fast, "--out", str(tmp_path / "reference")]) == 0
     out, partial = tmp_path / "run", tmp_path / ".run.partial"
     command = [sys.executable, "-c", "from robustdrl.cli import main; main()", *fast, "--out", str(out),
@@ -228,7 +228,7 @@ def test_cli_fast_path_killed_by_sigkill_resumes_exactly(tmp_path):
     kill_once(command, lambda: (partial / CHECKPOINT_FILE).exists())
     assert (partial / CHECKPOINT_FILE).exists() and not out.exists()
     assert read_checkpoint(partial / CHECKPOINT_FILE)[1]["next_phase"] < 6000
-    assert run([*fast, "--out", str(out), "--backend", "gymnasium", "--resume"]) == 2  # the other loop's checkpoint
+    assert run([*fast, "--out", str(out), "--loop", "gymnasium", "--resume"]) == 2  # the other loop's checkpoint
     assert run([*fast, "--out", str(out), "--checkpoint-every", "1000", "--resume"]) == 0
     from safetensors.numpy import load_file
 

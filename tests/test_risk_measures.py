@@ -301,7 +301,7 @@ def test_cli_trains_with_a_measure(tmp_path):
     out = tmp_path / "run"
     tiny = ["--set", "hidden=[8]", "--set", "learning_starts=50", "--set", "train_freq=50", "--set", "gradient_steps=2"]
     assert run(["train", "--env", "CartPole-v1", "--steps", "100", "--out", str(out), "--no-progress",
-                "--backend", "gymnasium", "--risk", "cvar", "--risk-param", "0.25", *tiny]) == 0
+                "--loop", "gymnasium", "--risk", "cvar", "--risk-param", "0.25", *tiny]) == 0
     info = json.loads((out / "config.json").read_text())
     assert info["config"]["risk"] == "cvar" and info["alpha"] == 0.25
     assert Agent.load(out).risk == "cvar"

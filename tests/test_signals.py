@@ -91,10 +91,10 @@ def started(folder: Path, pattern: str, after: float, count: int = 1):
 
 
 TRAIN = {
-    "gymnasium": ["--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "200000", "--backend", "gymnasium",
+    "gymnasium": ["--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "200000", "--loop", "gymnasium",
                   "--set", "learning_starts=100"],
-    "jax": ["--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "400000", "--backend", "jax"],
-    "ppo": ["--algo", "ppo", "--env", "CartPole-v1", "--steps", "400000", "--backend", "gymnasium"],
+    "jax": ["--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "400000", "--loop", "jax"],
+    "ppo": ["--algo", "ppo", "--env", "CartPole-v1", "--steps", "400000", "--loop", "gymnasium"],
 }
 
 
@@ -112,7 +112,7 @@ def test_train_stops_on_a_signal_and_leaves_nothing(backend, signum, tmp_path):
 @pytest.mark.slow  # a child process signalled or killed mid-run: the second tier
 @pytest.mark.parametrize("backend", ["gymnasium", "jax"])
 def test_sigterm_writes_a_checkpoint_that_resumes(backend, tmp_path):
-    arguments = ["--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "20000", "--backend", backend,
+    arguments = ["--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "20000", "--loop", backend,
                  "--set", "learning_starts=100", "--out", "run", "--checkpoint-every", "15000", "--progress"]
     partial = tmp_path / ".run.partial"
     # Signalled once its progress bar shows 1-74%: training has begun, the first checkpoint is not due.
@@ -136,7 +136,7 @@ def test_sigterm_writes_a_checkpoint_that_resumes(backend, tmp_path):
 @pytest.mark.slow  # a child process signalled or killed mid-run: the second tier
 def test_evaluate_stops_on_sigint(tmp_path):
     # An untrained Acrobot agent: every episode runs its 500 steps, 3200 of them.
-    assert run(["train", "--algo", "qrdqn", "--env", "Acrobot-v1", "--steps", "300", "--backend", "gymnasium",
+    assert run(["train", "--algo", "qrdqn", "--env", "Acrobot-v1", "--steps", "300", "--loop", "gymnasium",
                 "--out", str(tmp_path / "run"), "--no-progress"]) == 0
     command = [*CLI, "evaluate", str(tmp_path / "run"), "--param", "link_length_1", "--values", "0.5:2.0:64",
                "--episodes", "50", "--out", str(tmp_path / "table.csv")]
@@ -207,7 +207,7 @@ def test_a_fast_path_run_signalled_while_it_compiles_stops_and_leaves_nothing(si
     # A cold compilation cache: the program compiles in the child, which is told as soon as its
     # progress bar appears (the bar is drawn just before the run's first program is compiled).
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cold-cache")}
-    arguments = ["--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "200000", "--backend", "jax",
+    arguments = ["--algo", "qrdqn", "--env", "CartPole-v1", "--steps", "200000", "--loop", "jax",
                  "--out", "run", "--progress"]
     work = tmp_path / "work"
     work.mkdir()

@@ -178,7 +178,7 @@ def test_invalid_yaml_missing_quick_and_unknown_file(tmp_path, capsys, tiny_file
     assert f"{tiny_file}: quick: --quick needs a quick: section" in capsys.readouterr().err
     assert run(["sweep", "no-such-experiment", "--out", str(tmp_path / "o")]) == 2
     assert "shipped experiments: acrobot, acrobot_measures, cartpole" in capsys.readouterr().err
-    with pytest.raises(InvalidInputError, match="--backend must be one of local, ray, inline"):
+    with pytest.raises(InvalidInputError, match="--executor must be one of local, ray, inline"):
         run_sweep(tiny_file, tmp_path / "o", backend="slurm")
     assert not (tmp_path / "o").exists()
 
@@ -228,7 +228,7 @@ def test_only_runs_a_share_and_shares_from_two_machines_merge_into_the_reference
     assert summary.completed == 2 and summary.cells == TINY_CELLS
     assert done_cells(machine_a) == ["CartPole-v1__qrdqn__cartpole__a0__both__s1", "CartPole-v1__qrdqn__cartpole__a1__both__s1"]
     assert set(read_table(machine_a)["cell_id"]) == set(done_cells(machine_a))
-    assert run(["sweep", str(tiny_file), "--out", str(machine_b), "--no-progress", "--backend", "inline",
+    assert run(["sweep", str(tiny_file), "--out", str(machine_b), "--no-progress", "--executor", "inline",
                 "--only", "*__s0", "--only", "*__ppo__*"]) == 0
     assert len(done_cells(machine_b)) == 3
     # cells/ copied together: the whole sweep is done and equals the one-machine sweep.
@@ -299,7 +299,7 @@ algos:
     overrides: {TINY_QRDQN}
 """)
     out = tmp_path / "out"
-    assert run(["sweep", str(path), "--out", str(out), "--no-progress", "--backend", "inline"]) == 1
+    assert run(["sweep", str(path), "--out", str(out), "--no-progress", "--executor", "inline"]) == 1
     captured = capsys.readouterr()
     assert "2 failed" in captured.out and "failed: CartPole-v1__qrdqn__broken__a0__both__s0" in captured.err
     assert captured.err.strip().splitlines()[-1].startswith("error: 2 of 4 cells failed; see ")

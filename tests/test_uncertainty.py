@@ -314,7 +314,7 @@ def test_cli_search_and_set_grid(tmp_path, monkeypatch, capsys):
     data = json.loads((tmp_path / "s.json").read_text())
     assert data["set_name"] == "cartpole-2d" and data["episodes"] <= 100 and set(data["params"]) == {"pole_length", "pole_mass"}
     assert run(["evaluate", MODEL, "--set-name", "cartpole-2d", "--points", "2", "--episodes", "1",
-                "--backend", "jax", "--out", "g.csv"]) == 0
+                "--loop", "jax", "--out", "g.csv"]) == 0
     table = pd.read_csv(tmp_path / "g.csv")
     assert len(table) == 4 and {"pole_length", "pole_mass"} <= set(table.columns)
 

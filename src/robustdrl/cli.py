@@ -37,6 +37,17 @@ def fail(message: str) -> None:
     raise InvalidInputError(message)
 
 
+def _renamed(value: str, old_value: str | None, old: str, new: str, default: str) -> str:
+    """An option renamed from ``old`` to ``new``: the old spelling still works, for one release,
+    with a deprecation message on stderr."""
+    if old_value is None:
+        return value
+    if value != default:
+        fail(f"give {new} only ({old} is its old name)")
+    typer.echo(f"warning: {old} is deprecated here; use {new} {old_value}", err=True)
+    return old_value
+
+
 # Fields a command sets through its own options: ``--set`` refuses them rather than give two values.
 OPTION_FIELDS = {"algo": "--algo", "env": "--env", "alpha": "--alpha", "penalize": "--penalize", "seed": "--seed",
                  "config": "--config", "risk": "--risk", "risk_param": "--risk-param", "randomize": "--randomize",
@@ -96,10 +107,11 @@ def train(
         help="Write a resumable checkpoint every N steps into .OUT.partial/ beside --out (0: none).")] = 0,
     resume: Annotated[bool, typer.Option(
         help="Continue the run checkpointed in .OUT.partial/ (the same arguments); without one, start it.")] = False,
-    backend: Annotated[str, typer.Option(
+    loop: Annotated[str, typer.Option(
         help="auto: the fully jitted JAX loop for qrdqn on a JAX-native env (CartPole, Acrobot), else the "
-             "Gymnasium host loop; jax: the jitted loop (qrdqn, tqc, sac, td3, ppo on CartPole, Acrobot, Pendulum); "
+             "Gymnasium host loop; jax: the jitted loop (every algo on CartPole, Acrobot, Pendulum); "
              "gymnasium.")] = "auto",
+    backend: Annotated[str | None, typer.Option("--backend", hidden=True, help="Deprecated: the old name of --loop.")] = None,
     cores: Annotated[int | None, typer.Option(
         help="Pin training to this many CPU cores (small networks train ~1.5x faster on one pinned core).")] = None,
     randomize: Annotated[list[str] | None, typer.Option(
@@ -121,7 +133,7 @@ def train(
     _check_train_args(steps, seed, checkpoint_every, out, overwrite)
     _pin_cores(cores)
     agent = _build_agent(algo, env, alpha, penalize, seed, config, set_ or [], risk, risk_param, randomize, uncertainty)
-    use_jax = _use_fast_path(backend, algo, env)
+    use_jax = _use_fast_path(_renamed(loop, backend, "--backend", "--loop", "auto"), algo, env)
     partial = out.parent / f".{out.name}.partial"
     agent = _resume_or_start(agent, partial, steps, resume, use_jax)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -209,10 +221,10 @@ def _use_fast_path(backend: str, algo: str, env: str) -> bool:
     from robustdrl.fastpath import AUTO_FAST_ALGOS, FAST_ALGOS
 
     if backend not in ("auto", "jax", "gymnasium"):
-        fail(f"--backend must be auto, jax or gymnasium; got {backend!r}")
+        fail(f"--loop must be auto, jax or gymnasium; got {backend!r}")
     fast_ok = algo in FAST_ALGOS and is_native(env)
     if backend == "jax" and not fast_ok:
-        fail(f"--backend jax needs a JAX-native env ({', '.join(sorted(NATIVE_ENVS))}) "
+        fail(f"--loop jax needs a JAX-native env ({', '.join(sorted(NATIVE_ENVS))}) "
              f"and an algo in {', '.join(FAST_ALGOS)}; got {algo} on {env}")
     return backend == "jax" or (backend == "auto" and fast_ok and algo in AUTO_FAST_ALGOS)
 
@@ -234,7 +246,7 @@ def _resume_or_start(agent: Any, partial: Path, steps: int, resume: bool, use_ja
     _, meta = read_checkpoint(checkpoint)
     if use_jax or "fast" in meta:
         if not use_jax or "fast" not in meta:
-            fail(f"the checkpoint in {partial} was written by the other backend; use the same --backend")
+            fail(f"the checkpoint in {partial} was written by the other loop; use the same --loop")
         return agent
     mismatch = _checkpoint_mismatch(agent.describe(), meta, steps)
     if mismatch:
@@ -362,7 +374,9 @@ def evaluate(
     values: Annotated[str | None, typer.Option(help="start:stop:count (inclusive linspace) or a comma list.")] = None,
     set_name: Annotated[str | None, typer.Option(help="A named uncertainty set (see `robustdrl params ENV --sets`).")] = None,
     points: Annotated[int, typer.Option(help="Grid values per dimension of --set-name (>= 2).")] = 10,
-    backend: Annotated[str, typer.Option(help="gymnasium, jax (JAX-native envs) or auto.")] = "gymnasium",
+    loop: Annotated[str, typer.Option(
+        help="gymnasium (the default: the episodes shipped figures were measured on), jax (JAX-native envs) or auto.")] = "gymnasium",
+    backend: Annotated[str | None, typer.Option("--backend", hidden=True, help="Deprecated: the old name of --loop.")] = None,
     out: Annotated[Path | None, typer.Option(help="CSV file for the tidy per-episode table (with --param or --set-name).")] = None,
     workers: Annotated[int, typer.Option(help="Processes sharing a --set-name grid (the same episodes as one).")] = 1,
 ) -> None:
@@ -370,6 +384,7 @@ def evaluate(
 
     A --set-name grid is the robust-RL field's protocol (M2TD3: 10 points per dimension, both ends
     included, 30 episodes per point): the command prints the worst case and the average over it."""
+    backend = _renamed(loop, backend, "--backend", "--loop", "gymnasium")
     from robustdrl.evaluation import evaluate_robustness, uses_jax
     from robustdrl.runs import atomic_write_text
 
@@ -419,12 +434,14 @@ def search(
     episodes_per_candidate: Annotated[int, typer.Option(help="Episodes per candidate, the same seeds for all (>= 1).")] = 10,
     fresh_episodes: Annotated[int, typer.Option(help="Episodes (other seeds) re-estimating the worst points (>= 2).")] = 100,
     seed: Annotated[int, typer.Option(help="Seed of the search and of its first episode (>= 0).")] = 0,
-    backend: Annotated[str, typer.Option(help="auto, jax (JAX-native envs) or gymnasium.")] = "auto",
+    loop: Annotated[str, typer.Option(help="auto, jax (JAX-native envs) or gymnasium.")] = "auto",
+    backend: Annotated[str | None, typer.Option("--backend", hidden=True, help="Deprecated: the old name of --loop.")] = None,
     out: Annotated[Path | None, typer.Option(help="JSON file for the result (default evaluation/...-search-SET.json).")] = None,
     json_: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Search an uncertainty set for the physics minimising the expected return (differential evolution,
     common random numbers), beside the worst point of a grid of the same budget."""
+    backend = _renamed(loop, backend, "--backend", "--loop", "auto")
     from robustdrl.runs import atomic_write_json
     from robustdrl.search import parse_bounds, worst_case_search
 
@@ -547,9 +564,10 @@ def pretrained(
 def sweep(
     experiment: Annotated[str, typer.Argument(help="Experiment YAML file, or a shipped name (cartpole, acrobot, hopper, ...).")],
     out: Annotated[Path, typer.Option(help="Sweep folder, e.g. results/NAME; rerun the same command to resume.")],
-    backend: Annotated[str, typer.Option(help="local: a process pool on this machine; ray: Ray tasks; inline: this process, unit after unit.")] = "local",
+    executor: Annotated[str, typer.Option(help="local: a process pool on this machine; ray: Ray tasks; inline: this process, unit after unit.")] = "local",
+    backend: Annotated[str | None, typer.Option("--backend", hidden=True, help="Deprecated: the old name of --executor.")] = None,
     workers: Annotated[int | None, typer.Option(help="Worker processes (local) or CPUs of a local Ray (default min(2, cores)).")] = None,
-    address: Annotated[str | None, typer.Option(help="Ray cluster address (with --backend ray); default: a local Ray.")] = None,
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (with --executor ray); default: a local Ray.")] = None,
     quick: Annotated[bool, typer.Option(help="Run the file's quick: section (fewer seeds, values, steps).")] = False,
     tier: Annotated[str | None, typer.Option(help="Run a named tier of the file's tiers: section (e.g. cpu).")] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
@@ -562,7 +580,8 @@ def sweep(
     from robustdrl.experiments import load_experiment, run_sweep
 
     spec = load_experiment(experiment, quick=quick, tier=tier)  # everything is checked before anything runs
-    summary = run_sweep(spec, out, backend=backend, workers=workers, address=address, progress=progress, only=only or ())
+    executor = _renamed(executor, backend, "--backend", "--executor", "local")
+    summary = run_sweep(spec, out, backend=executor, workers=workers, address=address, progress=progress, only=only or ())
     typer.echo(
         f"sweep {spec.name}: {summary.cells} cells, {summary.completed} run now, {summary.skipped} already done, "
         f"{len(summary.failures)} failed, in {summary.seconds:.1f} s; {summary.rows} rows in {out / 'results.csv'}"
@@ -615,9 +634,10 @@ def reproduce(
     quick: Annotated[bool, typer.Option(help="Fewer seeds, grid points and steps (minutes on a laptop).")] = False,
     tier: Annotated[str | None, typer.Option(help="A named tier of the experiment (hopper, walker2d, halfcheetah: cpu).")] = None,
     out: Annotated[Path | None, typer.Option(help="Sweep folder (default results/NAME, results/NAME-quick or results/NAME-TIER).")] = None,
-    backend: Annotated[str, typer.Option(help="local, ray or inline.")] = "local",
+    executor: Annotated[str, typer.Option(help="local, ray or inline.")] = "local",
+    backend: Annotated[str | None, typer.Option("--backend", hidden=True, help="Deprecated: the old name of --executor.")] = None,
     workers: Annotated[int | None, typer.Option(help="Worker processes / Ray CPUs.")] = None,
-    address: Annotated[str | None, typer.Option(help="Ray cluster address (with --backend ray).")] = None,
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (with --executor ray).")] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
     only: Annotated[list[str] | None, typer.Option(help="Run only the cells whose id matches this glob (repeatable), e.g. '*__s2'; the rest stay pending.")] = None,
 ) -> None:
@@ -632,8 +652,8 @@ def reproduce(
     _print_projection(spec, folder, workers, only or ())
     if experiment in FULL_COST and spec.tier is None:
         typer.echo(f"note: the full {experiment} experiment is {FULL_COST[experiment]}; consider "
-                   "--backend ray --address ADDR on a cluster, or --quick for a smoke run.", err=True)
-    summary = run_sweep(spec, folder, backend=backend, workers=workers, address=address, progress=progress,
+                   "--executor ray --address ADDR on a cluster, or --quick for a smoke run.", err=True)
+    summary = run_sweep(spec, folder, backend=_renamed(executor, backend, "--backend", "--executor", "local"), workers=workers, address=address, progress=progress,
                         only=only or ())
     report_folder = make_report(folder)
     typer.echo(f"reproduce {experiment}{f' --tier {spec.tier}' if spec.tier else ''}: {summary.cells} cells in {summary.seconds:.0f} s; "

@@ -53,8 +53,8 @@ def _native_module(cls: type) -> Any:
 
 # Asked of the registry: an algorithm joins the fast path by defining its native run in its own file.
 FAST_ALGOS = tuple(name for name, cls in registry.ALGOS.items() if _native_module(cls) is not None)
-# Where ``--backend auto`` and sweeps take the fast path. TQC, SAC and PPO run on it through
-# ``train_many`` and ``train --backend jax``; auto keeps their host loops so that the shipped
+# Where ``--loop auto`` and sweeps take the fast path. TQC, SAC and PPO run on it through
+# ``train_many`` and ``train --loop jax``; auto keeps their host loops so that the shipped
 # experiments' PPO cells (docs/results, pretrained models) are what ``reproduce`` recomputes.
 AUTO_FAST_ALGOS = ("qrdqn",)
 # The first chunk's agent-steps (agents vmapped together x env steps): small enough that control

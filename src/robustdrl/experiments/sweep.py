@@ -229,7 +229,7 @@ def run_ray(units: list[dict[str, Any]], cells_dir: Path, workers: int,
     try:
         import ray
     except ImportError:
-        raise InvalidInputError("--backend ray needs Ray: pip install 'robustdrl[ray]'") from None
+        raise InvalidInputError("--executor ray needs Ray: pip install 'robustdrl[ray]'") from None
     from robustdrl.experiments.worker import WORKER_ENV, run_unit
 
     started_here = not ray.is_initialized()
@@ -516,19 +516,19 @@ def run_sweep(
 def _check_backend(backend: str, workers: int | None, address: str | None) -> int:
     """The number of workers (default min(2, usable cores)); a bad backend, worker count or address is refused."""
     if backend not in BACKENDS:
-        raise InvalidInputError(f"--backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
+        raise InvalidInputError(f"--executor must be one of {', '.join(BACKENDS)}; got {backend!r}")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     if workers is None:
         workers = min(2, cores)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise InvalidInputError(f"--workers must be an integer >= 1, got {workers!r}")
     if address is not None and backend != "ray":
-        raise InvalidInputError("--address is for --backend ray")
+        raise InvalidInputError("--address is for --executor ray")
     if backend == "ray":
         try:
             import ray  # noqa: F401
         except ImportError:
-            raise InvalidInputError("--backend ray needs Ray: pip install 'robustdrl[ray]'") from None
+            raise InvalidInputError("--executor ray needs Ray: pip install 'robustdrl[ray]'") from None
     return workers
 
 

@@ -41,8 +41,9 @@ def test_shipped_cpu_tiers(name, alphas):
     assert experiment.tier == "cpu" and "150k steps" in experiment.tier_description
     assert {c.alpha for c in cells if c.algo == "tqc"} == alphas
     expected = {("tqc", "tqc-default"), ("sac", "sac-default")}
-    if name == "hopper":  # the field's baselines (TD3, TD3 + DR) and TQC α = 2 + DR over hopper-2d
-        expected.add(("td3", "td3-default"))
+    if name == "hopper":  # the field's methods (TD3, TD3 + DR, M2TD3, RARL) and TQC α = 2 + DR over hopper-2d
+        expected |= {("td3", "td3-default"), ("m2td3", "m2td3-sb3"), ("rarl", "rarl")}
+        assert all(c.overrides == {"uncertainty": "hopper-2d"} for c in cells if c.algo in ("m2td3", "rarl"))
         assert {(c.algo, c.label) for c in cells if c.randomize} == {("td3", "dr-hopper-2d"), ("tqc", "dr-hopper-2d")}
         assert {c.alpha for c in cells if c.algo == "tqc" and c.randomize} == {2.0}
         assert all(c.randomize == "hopper-2d" for c in cells if c.label == "dr-hopper-2d")

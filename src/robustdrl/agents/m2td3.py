@@ -42,10 +42,10 @@ from jax import Array
 from robustdrl.agents import td3
 from robustdrl.agents.base import OffPolicyLoop
 from robustdrl.agents.program import RunProgram
+from robustdrl.agents.set_trained import OmegaBox, SetTrainedTD3
 from robustdrl.agents.soft_actor_critic import partial_kw, scale_to_box
 from robustdrl.configs import require
-from robustdrl.errors import InvalidInputError
-from robustdrl.randomize import ChosenPhysicsEnv, Randomization, uncertainty_box
+from robustdrl.randomize import uncertainty_box
 from robustdrl.replay import Transition
 
 OMEGA_STREAM = 0x4F4D4547  # "OMEG": the episode physics' own random stream
@@ -99,27 +99,6 @@ CONFIGS: dict[str, M2TD3Config] = {
     "m2td3-sb3": M2TD3Config(**{f.name: getattr(td3.CONFIGS["td3-default"], f.name)
                                 for f in dataclasses.fields(td3.TD3Config)}),
 }
-
-
-@dataclass(frozen=True)
-class OmegaBox:
-    """Ω as static data for the traced functions: parameter names and bounds."""
-
-    names: tuple[str, ...]
-    low: tuple[float, ...]
-    high: tuple[float, ...]
-
-    @classmethod
-    def of(cls, box: Randomization) -> OmegaBox:
-        return cls(tuple(n for n, _, _ in box.boxes), tuple(lo for _, lo, _ in box.boxes),
-                   tuple(hi for _, _, hi in box.boxes))
-
-    @property
-    def dim(self) -> int:
-        return len(self.names)
-
-    def arrays(self) -> tuple[Array, Array]:
-        return jnp.asarray(self.low, jnp.float32), jnp.asarray(self.high, jnp.float32)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -349,31 +328,15 @@ def compiled_functions(config: M2TD3Config, obs_dim: int, action_dim: int, box: 
             jax.jit(partial_kw(begin_episode, config=config, box=box)))
 
 
-def training_box(agent: Any) -> Randomization:
-    """The agent's ``config.uncertainty`` as a checked box of its env's parameters."""
-    family = getattr(agent.env, "family", None)
-    if family is None and agent.env_id is not None:
-        from robustdrl.envs import param_family
-
-        family = param_family(agent.env_id)
-    return uncertainty_box(agent.config.uncertainty, family, agent.env_id or "")
-
-
-class M2TD3(td3.TD3):
+class M2TD3(SetTrainedTD3):
     """M2TD3 over an uncertainty set, in Stable-Baselines3's shape.
 
     >>> model = M2TD3("Hopper-v5", config="m2td3", uncertainty="hopper-2d")
     >>> model.learn(1_000_000)
 
-    Args:
-      env: a Gymnasium env id or an env from :func:`robustdrl.make_env` (its physics must be
-        perturbable) with a bounded 1-D ``Box`` action space.
-      alpha: must be 0 (mean critics: no risk penalty).
-      penalize: unused (no penalty).
-      seed: seeds the networks, the exploration, replay sampling, the physics chosen and env resets.
-      config: a name in :data:`CONFIGS`, a :class:`M2TD3Config`, or None (``m2td3``).
-      **kwargs: overrides of any :class:`M2TD3Config` field, the set ``uncertainty`` among them (a named
-        set or ``NAME=LOW:HIGH`` boxes; required).
+    The arguments are :class:`~robustdrl.agents.set_trained.SetTrainedTD3`'s; ``config`` is a name in
+    :data:`CONFIGS` or a :class:`M2TD3Config` (default ``m2td3``), and the keywords override its fields,
+    the required set ``uncertainty`` among them.
     """
 
     algo = "m2td3"
@@ -381,28 +344,13 @@ class M2TD3(td3.TD3):
     config_class = M2TD3Config
     named_configs = CONFIGS
 
-    def __init__(self, env: Any, alpha: float = 0.0, penalize: str = "both", seed: int = 0,
-                 config: str | M2TD3Config | None = None, **kwargs: Any) -> None:
-        if kwargs.get("randomize"):
-            raise InvalidInputError("M2TD3 chooses its own training physics in its uncertainty set: "
-                                    "randomize does not apply (use --uncertainty)")
-        super().__init__(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **kwargs)
-
-    @staticmethod
-    def default_config_name(env_id: str | None) -> str:
-        return "m2td3"
+    default_config = "m2td3"
+    chooses = "M2TD3 chooses its own training physics in its uncertainty set"
 
     def _build(self) -> None:
-        self.uncertainty = training_box(self)
-        self.box = OmegaBox.of(self.uncertainty)
-        if self.env is not None and not isinstance(self.env, ChosenPhysicsEnv):
-            self.env = ChosenPhysicsEnv(self.env, self.uncertainty)
-        action_dim = self._build_box()
+        action_dim = self._build_set()
         (self._mean_action, self._sample, self._train_phase, self._init,
          self._begin) = compiled_functions(self.config, self.obs_shape[0], action_dim, self.box)
-
-    def _action_spec(self) -> tuple[tuple[int, ...], Any]:
-        return (self.action_dim + self.box.dim,), jnp.float32  # the stored [a, ω]
 
     def _omega(self) -> np.ndarray:
         return np.asarray(self.state.omega, np.float32)
@@ -429,6 +377,6 @@ class M2TD3(td3.TD3):
         return np.asarray(candidates(self.state.omega_logits, self.box))
 
 
-__all__ = ["CONFIGS", "M2TD3", "M2TD3Config", "M2TD3State", "OmegaBox", "begin_episode", "candidates",
+__all__ = ["CONFIGS", "M2TD3", "M2TD3Config", "M2TD3State", "begin_episode", "candidates",
            "compiled_functions", "init", "max_min_update", "native_policy", "native_program", "refresh_candidates", "smoothed_target_input",
            "train_phase", "update", "worst_candidate"]

@@ -35,12 +35,11 @@ from jax import Array
 
 from robustdrl.agents import td3
 from robustdrl.agents.base import OffPolicyLoop, compiled_first
-from robustdrl.agents.m2td3 import OmegaBox, training_box
 from robustdrl.agents.program import RunProgram
+from robustdrl.agents.set_trained import OmegaBox, SetTrainedTD3
 from robustdrl.agents.soft_actor_critic import partial_kw, scale_to_box
 from robustdrl.configs import require
-from robustdrl.errors import InvalidInputError
-from robustdrl.randomize import ChosenPhysicsEnv, uncertainty_box
+from robustdrl.randomize import uncertainty_box
 from robustdrl.replay import ReplayBuffer, Transition
 
 PLAYERS = ("protagonist", "adversary")
@@ -183,21 +182,15 @@ def compiled_functions(config: RARLConfig, obs_dim: int, action_dim: int, omega_
             jax.jit(lambda key: init(key, obs_dim, action_dim, omega_dim, config)))
 
 
-class RARL(td3.TD3):
+class RARL(SetTrainedTD3):
     """RARL with TD3 players over an uncertainty set, in Stable-Baselines3's shape.
 
     >>> model = RARL("Hopper-v5", uncertainty="hopper-2d")
     >>> model.learn(1_000_000)
 
-    Args:
-      env: a Gymnasium env id or an env from :func:`robustdrl.make_env` (its physics must be
-        perturbable) with a bounded 1-D ``Box`` action space.
-      alpha: must be 0 (mean critics: no risk penalty).
-      penalize: unused (no penalty).
-      seed: seeds the networks, the exploration, replay sampling, the physics chosen and env resets.
-      config: a name in :data:`CONFIGS`, a :class:`RARLConfig`, or None (``rarl``).
-      **kwargs: overrides of any :class:`RARLConfig` field, the set ``uncertainty`` among them (a named
-        set or ``NAME=LOW:HIGH`` boxes; required).
+    The arguments are :class:`~robustdrl.agents.set_trained.SetTrainedTD3`'s; ``config`` is a name in
+    :data:`CONFIGS` or a :class:`RARLConfig` (default ``rarl``), and the keywords override its fields,
+    the required set ``uncertainty`` among them.
     """
 
     algo = "rarl"
@@ -205,28 +198,13 @@ class RARL(td3.TD3):
     config_class = RARLConfig
     named_configs = CONFIGS
 
-    def __init__(self, env: Any, alpha: float = 0.0, penalize: str = "both", seed: int = 0,
-                 config: str | RARLConfig | None = None, **kwargs: Any) -> None:
-        if kwargs.get("randomize"):
-            raise InvalidInputError("RARL's adversary chooses the training physics in its uncertainty set: "
-                                    "randomize does not apply (use --uncertainty)")
-        super().__init__(env, alpha=alpha, penalize=penalize, seed=seed, config=config, **kwargs)
-
-    @staticmethod
-    def default_config_name(env_id: str | None) -> str:
-        return "rarl"
+    default_config = "rarl"
+    chooses = "RARL's adversary chooses the training physics in its uncertainty set"
 
     def _build(self) -> None:
-        self.uncertainty = training_box(self)
-        self.box = OmegaBox.of(self.uncertainty)
-        if self.env is not None and not isinstance(self.env, ChosenPhysicsEnv):
-            self.env = ChosenPhysicsEnv(self.env, self.uncertainty)
-        action_dim = self._build_box()
+        action_dim = self._build_set()
         self._mean_action, self._sample, self._phases, self._init = compiled_functions(
             self.config, self.obs_shape[0], action_dim, self.box.dim)
-
-    def _action_spec(self) -> tuple[tuple[int, ...], Any]:
-        return (self.action_dim + self.box.dim,), jnp.float32  # the stored joint [a, u]
 
     def _random_action(self, rng: np.random.Generator, n_envs: int) -> np.ndarray:
         return rng.uniform(-1.0, 1.0, size=(n_envs, self.action_dim + self.box.dim)).astype(np.float32)

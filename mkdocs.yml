@@ -87,3 +87,4 @@ nav:
       - checkpoint: api/checkpoint.md
       - signals: api/signals.md
       - report: api/report.md
+      - the rest: api/internals.md

@@ -1,4 +1,4 @@
-"""Risk measures over a quantile representation of the return.
+r"""Risk measures over a quantile representation of the return.
 
 A critic represents the return distribution Z(s, a) by M equally weighted atoms θ_1..θ_M at the
 quantile fractions τ_m = (2m − 1) / (2M). The risk-adjusted value used by the paper is
@@ -10,12 +10,13 @@ the critic represents). The paper's printed formula omits the 1/M and the author
 unbiased 1/(M − 1) form; we use 1/M and say so here.
 
 Why this is robust (paper §3, appendix A): for a χ² ball of radius ρ around the nominal dynamics
-P0, min_{P: χ²(P‖P0) ≤ ρ} E_P[Z] ≥ E_P0[Z] − sqrt(ρ) · std_P0[Z], with equality when
-ρ ≤ Var[Z] / ‖Z − E Z‖²_∞. α therefore plays the role of sqrt(ρ) (the paper writes α where the bound
+P0, \(\min_{P:\ \chi^2(P\|P_0) \le \rho} \mathbb{E}_P[Z] \ge \mathbb{E}_{P_0}[Z] - \sqrt{\rho}\,\mathrm{std}_{P_0}[Z]\),
+with equality when \(\rho \le \mathrm{Var}[Z] / \|Z - \mathbb{E} Z\|_\infty^2\). α therefore plays the role of sqrt(ρ) (the paper writes α where the bound
 has sqrt(ρ); the algorithms only use α as a coefficient). α = 0 is the risk-neutral mean exactly.
 
 **Distortion risk measures** (Dabney et al. 2018, IQN §4; Ma et al. 2020, DSAC). IQN defines a
-measure by a sampling distortion β: [0, 1] → [0, 1] and the value E_{τ∼U[0,1]}[F⁻¹_Z(β(τ))].
+measure by a sampling distortion β: [0, 1] → [0, 1] and the value
+\(\mathbb{E}_{\tau \sim U[0,1]}[F^{-1}_Z(\beta(\tau))]\).
 The atoms define the step quantile function F⁻¹(u) = θ_(m) for u ∈ ((m − 1)/M, m/M] (θ_(1) ≤ … ≤
 θ_(M) the sorted atoms: learned quantiles can cross), so the value is exact on M atoms:
 

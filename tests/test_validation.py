@@ -82,3 +82,20 @@ def test_every_entry_point_refuses_the_same_runs(case, entry, tmp_path, capsys):
     with pytest.raises(InvalidInputError) as info:
         call(*arguments, **extra)
     assert fragment in str(info.value), str(info.value)
+
+
+def test_one_integer_rule_accepts_numpy_integers_and_refuses_bools_everywhere():
+    import numpy as np
+
+    from robustdrl.configs import check_int
+    from robustdrl.fastpath import train_many
+
+    assert check_int(np.int64(5), "x", 1) == 5 and isinstance(check_int(np.int64(5), "x", 1), int)
+    assert check_int(None, "x", 1, optional=True) is None
+    for bad in (True, 2.0, "3", 0, None):
+        with pytest.raises(InvalidInputError, match="x must be an integer >= 1"):
+            check_int(bad, "x", 1)
+    # The fast path and the host loop take the same integers (a numpy one included).
+    result = train_many("qrdqn", "CartPole-v1", "cartpole", seeds=[0], total_timesteps=np.int64(128), hidden=(8,),
+                        learning_starts=64, train_freq=64, gradient_steps=1, batch_size=8, buffer_size=200)
+    assert result.total_timesteps == 128

@@ -32,6 +32,19 @@ def check_alpha(alpha: Any) -> float:
     return value
 
 
+def check_int(value: Any, name: str, minimum: int | None = None, optional: bool = False) -> int | None:
+    """``value`` as an int if it is an integer (Python's or numpy's, not a bool) of at least
+    ``minimum`` (None when ``optional`` and it is None); otherwise a one-line error naming ``name``.
+    The one rule for every integer argument of the library's functions."""
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or (minimum is not None and value < minimum):
+        bound = "" if minimum is None else f" >= {minimum}"
+        none = " or None" if optional else ""
+        raise InvalidInputError(f"{name} must be an integer{bound}{none}, got {show(value)}")
+    return int(value)
+
+
 def check_seed(seed: Any, name: str = "seed") -> int:
     if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not 0 <= seed < SEED_LIMIT:
         raise InvalidInputError(f"{name} must be an integer in [0, 2**32), got {show(seed)}")

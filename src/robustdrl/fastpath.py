@@ -36,7 +36,7 @@ import numpy as np
 import robustdrl.agents  # noqa: F401  (fills the registry the fast path asks)
 from robustdrl import registry, signals
 from robustdrl.agents.program import RunProgram
-from robustdrl.configs import check_alpha, check_penalize, check_seed, config_to_dict
+from robustdrl.configs import check_alpha, check_int, check_penalize, check_seed, config_to_dict
 from robustdrl.envs.native import NativeEnv, make_native
 from robustdrl.errors import InvalidInputError
 from robustdrl.randomize import EpisodePhysics, Randomization, make_randomization
@@ -219,13 +219,11 @@ def train_many(
     control comes back to Python between them (the progress bar, checkpoints, and SIGINT/SIGTERM within
     :func:`robustdrl.signals.stop_on_signals`); chunking does not change the numbers.
     """
-    if not isinstance(total_timesteps, int) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
-        raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
+    total_timesteps = check_int(total_timesteps, "total_timesteps", 1)
     env, cls, config_name, config = _fast_config(algo, env_id, config, risk, overrides)
     risk = getattr(config, "risk", DEFAULT_RISK)
     agents = _fast_agents(cls, algo, agents if agents is not None else agent_grid(seeds, alphas, penalize, risk))
-    if group_size is not None and (not isinstance(group_size, int) or isinstance(group_size, bool) or group_size < 1):
-        raise InvalidInputError(f"group_size must be an integer >= 1 or None, got {group_size!r}")
+    group_size = check_int(group_size, "group_size", 1, optional=True)
     physics = env.physics(**(env_params or {}))
     randomization = make_randomization(randomize, env.family, env_id)
     base = tuple(env.family.validate(env_params or {}, env_id).items())

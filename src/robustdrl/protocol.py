@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from robustdrl.configs import check_int
 from robustdrl.envs.params import UncertaintySet, get_uncertainty_set
 from robustdrl.errors import InvalidInputError
 from robustdrl.evaluation import coordinate_columns, evaluate_robustness
@@ -66,8 +67,7 @@ def evaluate_on_set(policy: Any, set_name: str, points: int = FIELD_POINTS, epis
         raise InvalidInputError("evaluate_on_set needs a policy that records its env id (a run folder, a pretrained model)")
     chosen = get_uncertainty_set(set_name, env_id)
     axes = chosen.grid(points)
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InvalidInputError(f"workers must be an integer >= 1, got {workers!r}")
+    workers = check_int(workers, "workers", 1)
     first, *rest = axes
     if workers == 1 or not isinstance(policy, str | os.PathLike):
         return evaluate_robustness(agent, env_id, axes, episodes=episodes, seed=seed, backend=backend)

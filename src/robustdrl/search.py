@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import itertools
 import math
-import numbers
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
+from robustdrl.configs import check_int
 from robustdrl.errors import InvalidInputError
 
 FRESH_SEED_OFFSET = 1_000_000  # fresh episodes use seeds far from the search's
@@ -73,9 +73,7 @@ class SearchResult:
 
 
 def _check_int(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise InvalidInputError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+    return check_int(value, name, minimum)
 
 
 REFINE_FRACTION = 0.2  # of the budget spent re-scoring the best candidates on more seeds

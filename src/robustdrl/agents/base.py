@@ -22,6 +22,7 @@ from robustdrl.checkpoint import CHECKPOINT_FILE, CheckpointError
 from robustdrl.configs import (
     build_config,
     check_alpha,
+    check_int,
     check_penalize,
     check_seed,
     check_value,
@@ -42,9 +43,7 @@ METRIC_FIELDS = ["step", "episode", "episode_return", "episode_length", "loss", 
 
 
 def check_checkpoint_every(checkpoint_every: Any) -> None:
-    if checkpoint_every is not None and (not isinstance(checkpoint_every, int | np.integer)
-                                         or isinstance(checkpoint_every, bool) or checkpoint_every <= 0):
-        raise InvalidInputError(f"checkpoint_every must be an integer > 0 or None, got {checkpoint_every!r}")
+    check_int(checkpoint_every, "checkpoint_every", 1, optional=True)
 
 
 class CheckpointSchedule:
@@ -425,8 +424,7 @@ class Agent:
                      log_dir: str | Path | None) -> tuple[Any, Any, Any]:
         """A ``learn`` call's arguments checked, then its loop state (resumed from a checkpoint
         or fresh), TensorBoard writer and progress bar."""
-        if not isinstance(total_timesteps, int | np.integer) or isinstance(total_timesteps, bool) or total_timesteps <= 0:
-            raise InvalidInputError(f"total_timesteps must be an integer > 0, got {total_timesteps!r}")
+        total_timesteps = check_int(total_timesteps, "total_timesteps", 1)
         check_checkpoint_every(checkpoint_every)
         if self.env is None:
             raise InvalidInputError("this agent has no env (loaded without one); pass env= to load() to train")

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from robustdrl import signals
+from robustdrl.configs import check_int
 from robustdrl.errors import InvalidInputError
 from robustdrl.experiments.spec import Cell, Experiment, load_experiment
 from robustdrl.experiments.worker import (
@@ -520,8 +521,7 @@ def _check_backend(backend: str, workers: int | None, address: str | None) -> in
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     if workers is None:
         workers = min(2, cores)
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InvalidInputError(f"--workers must be an integer >= 1, got {workers!r}")
+    workers = check_int(workers, "--workers", 1)
     if address is not None and backend != "ray":
         raise InvalidInputError("--address is for --executor ray")
     if backend == "ray":

@@ -81,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
         shipped_before = {k: v for k, v in index["models"].items() if k.startswith(experiment + "/")}
         shipped_rows = (pd.read_csv(folder / ROBUSTNESS_FILE) if (folder / ROBUSTNESS_FILE).is_file()
                         else pd.DataFrame(columns=["model"]))
-        index["models"] = {k: v for k, v in index["models"].items() if not k.startswith(experiment + "/")}
+        # Entries stay until the end: an interrupted run leaves the index as it was plus the models done.
+        visited: set[str] = set()
         robustness = []
         for cell_dir in sorted((sweep / "cells").iterdir()):
             if not is_complete(cell_dir):
@@ -93,10 +94,11 @@ def main(argv: list[str] | None = None) -> int:
                     if selected(cell["cell_id"], args.cells):
                         print(f"{experiment}/{name}: no trained model in {cell_dir} and none shipped; skipped", flush=True)
                     continue
-                index["models"][f"{experiment}/{name}"] = shipped_before[f"{experiment}/{name}"]
+                visited.add(f"{experiment}/{name}")
                 robustness.append(shipped_rows[shipped_rows["model"] == name])
                 print(f"{experiment}/{name}: kept the shipped model", flush=True)
                 continue
+            visited.add(f"{experiment}/{name}")
             agent = Agent.load(cell_dir)
             sha = export_policy(agent, folder / f"{name}.safetensors")
             description = agent.describe()
@@ -124,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
             runs.atomic_write_json(index_path, index)
             robustness.append(table.assign(model=name))
             print(f"{experiment}/{name}: {returns.mean():.1f} [{low:.1f}, {high:.1f}]  (sweep: {sweep_mean})", flush=True)
+        index["models"] = {k: v for k, v in index["models"].items() if not k.startswith(experiment + "/") or k in visited}
+        runs.atomic_write_json(index_path, index)
         if robustness:
             rows = pd.concat(robustness, ignore_index=True)
             runs.atomic_write_bytes(folder / ROBUSTNESS_FILE, gzip.compress(rows.to_csv(index=False).encode(), mtime=0))

@@ -131,7 +131,7 @@ def _cli_items(spec: Sequence[Any], family: ParamFamily | None, env_id: str) -> 
                                     f"name (e.g. pole_length=0.5:2.0; sets: {sets or 'none'}), got {show(item)}")
         for name, value in parts:
             if name in items:
-                raise InvalidInputError(f"--randomize names {name} twice")
+                raise InvalidInputError(f"--randomize names {show(name)} twice")
             items[name] = value
     return items
 

@@ -95,7 +95,7 @@ def run_ours(name: str, seed: int, total: int, warmup: int, segments: int) -> di
     import jax.numpy as jnp
 
     from robustdrl import TQC
-    from robustdrl.agents import soft_actor_critic as sac_core
+    from robustdrl.agents import actor_critic as sac_core
     from robustdrl.replay import replay_add, replay_init, transitions_from_numpy
 
     s = settings(name)

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from robustdrl.agents import soft_actor_critic as sac_core
+from robustdrl.agents import actor_critic as sac_core
 from robustdrl.agents import tqc
 from robustdrl.replay import Transition
 from robustdrl.risk import quantile_fractions

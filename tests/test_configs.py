@@ -155,7 +155,7 @@ def test_every_config_class_is_checked(algo, field, value, message):
 
 def test_unknown_field_names():
     from robustdrl.agents.qrdqn import CONFIGS, QRDQNConfig
-    from robustdrl.configs import build_config, replace_config
+    from robustdrl.validation import build_config, replace_config
 
     with pytest.raises(InvalidInputError, match="unknown QRDQNConfig field"):
         replace_config(CONFIGS["cartpole"], {"lerning_rate": 1e-3})
@@ -214,7 +214,7 @@ def test_space_descriptions(space, message):
 
 
 def test_seeds_are_32_bit():
-    from robustdrl.configs import check_seed
+    from robustdrl.validation import check_seed
 
     assert check_seed(2**32 - 1) == 2**32 - 1
     for seed in (2**32, -1, True, 1.0):

@@ -196,7 +196,7 @@ set_items = st.lists(st.one_of(
 @given(set_items)
 def test_set_against_every_config(items):
     from robustdrl.agents import ALGOS
-    from robustdrl.configs import replace_config
+    from robustdrl.validation import replace_config
 
     overrides = refused(lambda: parse_overrides(items)) or parse_overrides(items)
     if isinstance(overrides, InvalidInputError):
@@ -209,7 +209,7 @@ def test_set_against_every_config(items):
 
 def _set_is_refused(items: list[str]) -> bool:
     from robustdrl.agents.qrdqn import CONFIGS
-    from robustdrl.configs import replace_config
+    from robustdrl.validation import replace_config
 
     return refused(lambda: replace_config(CONFIGS["cartpole"], parse_overrides(items))) is not None
 

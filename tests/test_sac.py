@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from robustdrl import ALGOS, SAC, InvalidInputError, SACConfig
+from robustdrl.agents import actor_critic as sac_core
 from robustdrl.agents import sac
-from robustdrl.agents import soft_actor_critic as sac_core
 from robustdrl.replay import Transition
 
 TINY = SACConfig(batch_size=8, actor_hidden=(8,), critic_hidden=(8,), learning_starts=50)

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from robustdrl.agents import actor_critic as sac_core
 from robustdrl.agents import ppo, qrdqn
-from robustdrl.agents import soft_actor_critic as sac_core
 from robustdrl.agents.ppo import PPOConfig, RunningStats, running_stats_init
 from robustdrl.agents.qrdqn import QRDQNConfig
 

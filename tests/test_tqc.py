@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from robustdrl import ALGOS, TQC, InvalidInputError, TQCConfig
-from robustdrl.agents import soft_actor_critic as sac_core
+from robustdrl.agents import actor_critic as sac_core
 from robustdrl.agents import tqc
 from robustdrl.losses import quantile_huber_loss
 from robustdrl.replay import Transition

@@ -1,6 +1,6 @@
 """Our TQC update against sb3-contrib's, step for step, on the same weights, batches and noise.
 
-The strongest check we have that ``soft_actor_critic.update`` with TQC's head is TQC as the
+The strongest check we have that ``actor_critic.update`` with TQC's head is TQC as the
 reference implementation runs it: the weights of a small TQC are copied into sb3-contrib's policy,
 both get the same replay batches, and the Gaussian noise of sb3-contrib's two policy samples per
 step (actor, then target) is replaced by the noise our update draws from its keys. After each of three gradient steps the
@@ -18,7 +18,7 @@ import pytest
 torch = pytest.importorskip("torch")
 sb3_contrib = pytest.importorskip("sb3_contrib")
 
-from robustdrl.agents import soft_actor_critic as sac_core  # noqa: E402
+from robustdrl.agents import actor_critic as sac_core  # noqa: E402
 from robustdrl.agents import tqc  # noqa: E402
 from robustdrl.replay import Transition  # noqa: E402
 

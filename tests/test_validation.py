@@ -87,8 +87,8 @@ def test_every_entry_point_refuses_the_same_runs(case, entry, tmp_path, capsys):
 def test_one_integer_rule_accepts_numpy_integers_and_refuses_bools_everywhere():
     import numpy as np
 
-    from robustdrl.configs import check_int
     from robustdrl.fastpath import train_many
+    from robustdrl.validation import check_int
 
     assert check_int(np.int64(5), "x", 1) == 5 and isinstance(check_int(np.int64(5), "x", 1), int)
     assert check_int(None, "x", 1, optional=True) is None

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from robustdrl.configs import show
 from robustdrl.errors import RunFolderError
+from robustdrl.validation import show
 
 CHECKPOINT_FILE = "checkpoint.safetensors"
 # Format 2's SHA-256 covers the arrays and the JSON document; format 1's (still read) the arrays only.

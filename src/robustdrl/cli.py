@@ -20,8 +20,8 @@ import typer
 
 from robustdrl import signals
 from robustdrl.checkpoint import CHECKPOINT_FILE
-from robustdrl.configs import INT_LIMIT, show
 from robustdrl.errors import InvalidInputError
+from robustdrl.validation import INT_LIMIT, show
 
 app = typer.Typer(
     name="robustdrl",

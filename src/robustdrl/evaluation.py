@@ -31,10 +31,10 @@ import numpy as np
 import pandas as pd
 
 from robustdrl import registry, signals
-from robustdrl.configs import check_seed, finite_float, show
 from robustdrl.errors import InvalidInputError
 from robustdrl.risk import DEFAULT_RISK
 from robustdrl.tables import grid_points, result_table
+from robustdrl.validation import check_seed, finite_float, show
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
 

@@ -7,7 +7,7 @@ episodes in one program and returns the same tidy table as the Gymnasium evaluat
 
 Both paths run the same agent code. Each algorithm's file defines its run on a JAX-native env
 (``native_program``: :func:`robustdrl.agents.qrdqn.native_program`, the soft actor-critic loop of
-TQC and SAC in :func:`robustdrl.agents.soft_actor_critic.native_program`,
+TQC and SAC in :func:`robustdrl.agents.actor_critic.native_program`,
 :func:`robustdrl.agents.ppo.native_program`) from the step functions its Gymnasium host loop
 calls — acting, the ε and learning-rate schedules, action rescaling, reward and observation
 normalisation, the training phase or update. The off-policy algorithms share one loop
@@ -36,12 +36,12 @@ import numpy as np
 import robustdrl.agents  # noqa: F401  (fills the registry the fast path asks)
 from robustdrl import registry, signals
 from robustdrl.agents.program import RunProgram
-from robustdrl.configs import check_alpha, check_int, check_penalize, check_seed, config_to_dict
 from robustdrl.envs.native import NativeEnv, make_native
 from robustdrl.errors import InvalidInputError
 from robustdrl.randomize import EpisodePhysics, Randomization, make_randomization
 from robustdrl.risk import DEFAULT_RISK, check_risk_param, risk_params
 from robustdrl.tables import result_table
+from robustdrl.validation import check_alpha, check_int, check_penalize, check_seed, config_to_dict
 
 
 def _native_module(cls: type) -> Any:
@@ -258,7 +258,7 @@ def _fast_config(algo: str, env_id: str, config: Any, risk: str | None, override
     """The JAX-native env, the algorithm's agent class, and the config (named or given, with the
     risk measure and overrides) — each refused as the agent classes refuse it."""
     from robustdrl.agents.base import agent_class
-    from robustdrl.configs import replace_config, resolve_named_config
+    from robustdrl.validation import replace_config, resolve_named_config
 
     if algo not in FAST_ALGOS:
         raise InvalidInputError(f"the fast path supports algo {', '.join(FAST_ALGOS)}; got {algo!r}")

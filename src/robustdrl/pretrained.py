@@ -88,9 +88,9 @@ def _check_entry(key: str, entry: Any) -> dict[str, Any]:
     """One index entry with what readers of it use checked: the file, its checksum, the run's
     description and the nominal return."""
     from robustdrl.agents.base import check_description
-    from robustdrl.configs import check_alpha, check_penalize, check_value
     from robustdrl.errors import InvalidInputError
     from robustdrl.risk import DEFAULT_RISK, check_risk_param
+    from robustdrl.validation import check_alpha, check_penalize, check_value
 
     try:
         if not isinstance(entry, dict):
@@ -116,8 +116,8 @@ def _check_entry(key: str, entry: Any) -> dict[str, Any]:
 
 
 def _check_nominal(nominal: Any) -> None:
-    from robustdrl.configs import check_value
     from robustdrl.errors import InvalidInputError
+    from robustdrl.validation import check_value
 
     if not isinstance(nominal, dict):
         raise InvalidInputError("nominal must be an object")

@@ -25,12 +25,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from robustdrl.configs import check_int
 from robustdrl.envs.params import UncertaintySet, get_uncertainty_set
 from robustdrl.errors import InvalidInputError
 from robustdrl.evaluation import coordinate_columns, evaluate_robustness
 from robustdrl.report import iqm_ci
 from robustdrl.tables import grid_points
+from robustdrl.validation import check_int
 
 FIELD_POINTS = 10  # per dimension (M2TD3)
 FIELD_EPISODES = 30  # per point (M2TD3)

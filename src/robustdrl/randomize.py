@@ -28,9 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robustdrl.configs import show
 from robustdrl.envs.params import UNCERTAINTY_SETS, ParamFamily, get_uncertainty_set, uncertainty_sets
 from robustdrl.errors import InvalidInputError
+from robustdrl.validation import show
 
 STREAM = 0x52414E44  # "RAND": the randomisation's own random stream, apart from the agent's
 MAX_CHOICES = 10_000

@@ -58,8 +58,8 @@ from flax import struct
 from jax import Array
 from jax.scipy.special import ndtr, ndtri
 
-from robustdrl.configs import show
 from robustdrl.errors import InvalidInputError
+from robustdrl.validation import show
 
 DEFAULT_RISK = "mean_std"
 CPW_MIN_ETA = 0.28  # below ≈ 0.279 the CPW distortion is not monotone (no inverse)
@@ -253,7 +253,7 @@ def risk_params(alpha: float, penalize: str, risk: str = DEFAULT_RISK) -> RiskPa
     """Per-phase parameters of measure ``risk`` at parameter ``alpha`` (checked for that measure):
     the one penalize → α mapping, for QR-DQN (greedy steps, target, evaluation), TQC (the actor's
     loss, its training phase) and the fast path of every algorithm."""
-    from robustdrl.configs import check_penalize
+    from robustdrl.validation import check_penalize
 
     alpha = check_risk_param(risk, alpha)
     check_penalize(penalize)

@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from robustdrl.configs import check_int
 from robustdrl.errors import InvalidInputError
+from robustdrl.validation import check_int
 
 FRESH_SEED_OFFSET = 1_000_000  # fresh episodes use seeds far from the search's
 # (points, seeds) -> returns of shape (points, seeds); each point maps parameter names to values.

@@ -1,5 +1,5 @@
 """Agents: one file per algorithm, TQC, SAC, TD3, M2TD3 and RARL on the actor-critic core of
-:mod:`robustdrl.agents.soft_actor_critic`. ``ALGOS`` maps the CLI's ``--algo`` names to classes."""
+:mod:`robustdrl.agents.actor_critic`. ``ALGOS`` maps the CLI's ``--algo`` names to classes."""
 
 from robustdrl.agents.base import Agent, OffPolicyAgent
 from robustdrl.agents.m2td3 import M2TD3, M2TD3Config

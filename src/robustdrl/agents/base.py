@@ -19,7 +19,11 @@ import numpy as np
 
 from robustdrl import registry, runs, signals
 from robustdrl.checkpoint import CHECKPOINT_FILE, CheckpointError
-from robustdrl.configs import (
+from robustdrl.errors import InvalidInputError, RunFolderError
+from robustdrl.randomize import Randomization, RandomizedEnv, make_randomization
+from robustdrl.replay import ReplayBuffer, replay_add, replay_init, transitions_from_numpy
+from robustdrl.risk import DEFAULT_RISK, check_risk_param, risk_measure
+from robustdrl.validation import (
     build_config,
     check_alpha,
     check_int,
@@ -31,10 +35,6 @@ from robustdrl.configs import (
     resolve_named_config,
     show,
 )
-from robustdrl.errors import InvalidInputError, RunFolderError
-from robustdrl.randomize import Randomization, RandomizedEnv, make_randomization
-from robustdrl.replay import ReplayBuffer, replay_add, replay_init, transitions_from_numpy
-from robustdrl.risk import DEFAULT_RISK, check_risk_param, risk_measure
 
 # One jitted replay insertion for every agent (traced once per buffer and batch shape).
 _REPLAY_ADD = jax.jit(replay_add, donate_argnums=0)

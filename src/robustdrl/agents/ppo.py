@@ -55,10 +55,10 @@ from jax import Array
 
 from robustdrl.agents.base import Agent, CheckpointSchedule, compiled_first
 from robustdrl.agents.program import RunProgram
-from robustdrl.configs import check_fields, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.networks import ACTIVATIONS, MLP
 from robustdrl.randomize import RandomizedEnv
+from robustdrl.validation import check_fields, choice, require
 
 SCHEDULES = ("constant", "linear")
 

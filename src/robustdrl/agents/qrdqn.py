@@ -43,7 +43,6 @@ from jax import Array
 
 from robustdrl.agents.base import OffPolicyAgent, OffPolicyLoop, compiled_first
 from robustdrl.agents.program import OffPolicyPieces, RunProgram, off_policy_program
-from robustdrl.configs import check_fields, choice, require
 from robustdrl.errors import InvalidInputError
 from robustdrl.losses import quantile_huber_loss
 from robustdrl.networks import ACTIVATIONS, QuantileQNetwork
@@ -58,6 +57,7 @@ from robustdrl.risk import (
     risk_params,
     risk_value,
 )
+from robustdrl.validation import check_fields, choice, require
 
 
 @dataclass(frozen=True)

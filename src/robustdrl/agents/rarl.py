@@ -34,13 +34,13 @@ from flax import struct
 from jax import Array
 
 from robustdrl.agents import td3
+from robustdrl.agents.actor_critic import partial_kw, scale_to_box
 from robustdrl.agents.base import OffPolicyLoop, compiled_first
 from robustdrl.agents.program import RunProgram
 from robustdrl.agents.set_trained import OmegaBox, SetTrainedTD3
-from robustdrl.agents.soft_actor_critic import partial_kw, scale_to_box
-from robustdrl.configs import require
 from robustdrl.randomize import uncertainty_box
 from robustdrl.replay import ReplayBuffer, Transition
+from robustdrl.validation import require
 
 PLAYERS = ("protagonist", "adversary")
 

@@ -2,7 +2,7 @@
 config, its critic head and the agent class.
 
 The same actor, temperature loss, update order and training loop as TQC (the soft actor-critic core
-of :mod:`robustdrl.agents.soft_actor_critic`), with twin *mean* critics instead of quantile critics
+of :mod:`robustdrl.agents.actor_critic`), with twin *mean* critics instead of quantile critics
 (:class:`SACHead`): a :class:`~robustdrl.networks.CriticEnsemble` with one atom per critic, the
 clipped double-Q target
 
@@ -22,16 +22,16 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from robustdrl.agents import soft_actor_critic
-from robustdrl.agents.program import RunProgram
-from robustdrl.agents.soft_actor_critic import (
+from robustdrl.agents import actor_critic
+from robustdrl.agents.actor_critic import (
     CriticHead,
     SoftActorCriticAgent,
     SoftActorCriticConfig,
     default_config_for,
 )
-from robustdrl.configs import check_alpha
+from robustdrl.agents.program import RunProgram
 from robustdrl.errors import InvalidInputError
+from robustdrl.validation import check_alpha
 
 
 @dataclass(frozen=True)
@@ -85,10 +85,10 @@ def sac_head() -> SACHead:
 
 def native_program(env: Any, config: SACConfig, total_timesteps: int, episode_physics: Any) -> RunProgram:
     """SAC's run on a JAX-native env (the fast path): the soft actor-critic loop with the SAC head."""
-    return soft_actor_critic.native_program(env, config, sac_head(), total_timesteps, episode_physics)
+    return actor_critic.native_program(env, config, sac_head(), total_timesteps, episode_physics)
 
 
-native_policy = soft_actor_critic.native_policy
+native_policy = actor_critic.native_policy
 
 
 class SAC(SoftActorCriticAgent):

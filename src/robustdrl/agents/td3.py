@@ -17,7 +17,7 @@ Behaviour actions are clip(μ_φ(s) + N(0, σ²), −1, 1) with σ = ``action_no
 ``learning_starts``. Bootstrapping goes through time-limit truncations and stops only at
 ``terminated``. The update is the order of SB3's ``TD3.train``; everything around it (the Box
 rescaling, the host loop, the learning-rate schedule, Adam, the critic ensemble) is the shared
-actor-critic machinery of :mod:`robustdrl.agents.soft_actor_critic`, and on JAX-native envs the run
+actor-critic machinery of :mod:`robustdrl.agents.actor_critic`, and on JAX-native envs the run
 is the shared off-policy program of :mod:`robustdrl.agents.program`. TD3 has mean critics and no
 return distribution: it takes no risk penalty (α must be 0).
 """
@@ -36,9 +36,7 @@ import optax
 from flax import struct
 from jax import Array
 
-from robustdrl.agents.base import OffPolicyLoop
-from robustdrl.agents.program import RunProgram
-from robustdrl.agents.soft_actor_critic import (
+from robustdrl.agents.actor_critic import (
     ActorCriticAgent,
     ActorCriticConfig,
     apply_adam,
@@ -49,10 +47,12 @@ from robustdrl.agents.soft_actor_critic import (
     partial_kw,
     progress_remaining,
 )
-from robustdrl.configs import check_alpha, require
+from robustdrl.agents.base import OffPolicyLoop
+from robustdrl.agents.program import RunProgram
 from robustdrl.errors import InvalidInputError
 from robustdrl.networks import CriticEnsemble, DeterministicActor
 from robustdrl.replay import ReplayBuffer, Transition, replay_gather, replay_sample_indices
+from robustdrl.validation import check_alpha, require
 
 
 @dataclass(frozen=True)

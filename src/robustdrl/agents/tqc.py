@@ -21,7 +21,7 @@ instead of their mean. C critics θ_ψc(s, a) ∈ R^M with atoms at τ_m = (2m �
 α = 0 is TQC exactly (the std term is multiplied by an exact zero). These three pieces are TQC's
 critic head, :class:`TQCHead`; the actor, the temperature loss (paper's J(η)), the target-critic
 update, the update order and the training loop are the soft actor-critic core it shares with SAC,
-in :mod:`robustdrl.agents.soft_actor_critic`.
+in :mod:`robustdrl.agents.actor_critic`.
 """
 
 from __future__ import annotations
@@ -35,19 +35,19 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from robustdrl.agents import soft_actor_critic
-from robustdrl.agents.program import RunProgram
-from robustdrl.agents.soft_actor_critic import (
+from robustdrl.agents import actor_critic
+from robustdrl.agents.actor_critic import (
     SoftActorCriticAgent,
     SoftActorCriticConfig,
     SoftActorCriticState,
     default_config_for,
     make_critic,
 )
-from robustdrl.configs import require
+from robustdrl.agents.program import RunProgram
 from robustdrl.errors import InvalidInputError
 from robustdrl.losses import quantile_huber_loss
 from robustdrl.risk import DEFAULT_RISK, quantile_fractions, risk_measure, risk_params, risk_value
+from robustdrl.validation import require
 
 # The paper's α grids (paper appendix B.1): "α is chosen in {0,1,...,5} for Hopper-v3 and Walker2d-v3
 # whereas values of α are chosen smaller in {0,0.1,0.5,1,1.5,2}" for HalfCheetah-v3.
@@ -173,7 +173,7 @@ pairwise_quantile_huber.defvjp(_pairwise_fwd, _pairwise_bwd)
 
 
 @dataclass(frozen=True)
-class TQCHead(soft_actor_critic.CriticHead):
+class TQCHead(actor_critic.CriticHead):
     """TQC's head: M quantile atoms per critic, K = k·C kept target atoms, Huber threshold ``kappa``
     and the risk measure ``risk`` of :mod:`robustdrl.risk` the actor maximises.
 
@@ -211,16 +211,16 @@ def tqc_head(config: TQCConfig) -> TQCHead:
 
 
 # ``tqc.CriticHead(M, K, risk=...)`` builds a TQC head; the abstract interface is
-# ``robustdrl.agents.soft_actor_critic.CriticHead``.
+# ``robustdrl.agents.actor_critic.CriticHead``.
 CriticHead = TQCHead
 
 
 def native_program(env: Any, config: TQCConfig, total_timesteps: int, episode_physics: Any) -> RunProgram:
     """TQC's run on a JAX-native env (the fast path): the soft actor-critic loop with the TQC head."""
-    return soft_actor_critic.native_program(env, config, tqc_head(config), total_timesteps, episode_physics)
+    return actor_critic.native_program(env, config, tqc_head(config), total_timesteps, episode_physics)
 
 
-native_policy = soft_actor_critic.native_policy
+native_policy = actor_critic.native_policy
 
 
 # ----------------------------------------------------------------------------------------------

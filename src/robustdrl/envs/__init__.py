@@ -30,7 +30,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from robustdrl.configs import show
 from robustdrl.envs.params import (
     CLASSIC_FAMILIES,
     NO_PARAMS,
@@ -42,6 +41,7 @@ from robustdrl.envs.params import (
     nominal_value,
 )
 from robustdrl.errors import InvalidInputError, MujocoWarning
+from robustdrl.validation import show
 
 
 class _ClassicPhysics:

@@ -66,9 +66,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from robustdrl.configs import INT_LIMIT, SEED_LIMIT, finite_float, show
 from robustdrl.errors import InvalidInputError
 from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, check_risk_param
+from robustdrl.validation import INT_LIMIT, SEED_LIMIT, finite_float, show
 
 TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers",
             "checkpoint_every")
@@ -320,7 +320,7 @@ class _Checker:
         return tuple(alphas)
 
     def penalize(self, value: Any, key: str) -> tuple[str, ...]:
-        from robustdrl.configs import PENALIZE_MODES
+        from robustdrl.validation import PENALIZE_MODES
 
         modes = []
         for i, mode in enumerate(self.items(value, key, f"modes ({', '.join(PENALIZE_MODES)})")):
@@ -654,7 +654,7 @@ def _read_params(check: _Checker, entry: dict[str, Any], key: str, risk: str) ->
 def _check_agent(check: _Checker, spec: AlgoSpec, key: str, env_id: str, env: Any) -> None:
     """What only the agent class knows: its spaces, config field values, modes it refuses."""
     from robustdrl.agents.base import agent_class
-    from robustdrl.configs import replace_config
+    from robustdrl.validation import replace_config
 
     cls = agent_class(spec.algo)
     probe = cls.__new__(cls)

@@ -34,7 +34,6 @@ from pathlib import Path
 from typing import Any
 
 from robustdrl import signals
-from robustdrl.configs import check_int
 from robustdrl.errors import InvalidInputError
 from robustdrl.experiments.spec import Cell, Experiment, load_experiment
 from robustdrl.experiments.worker import (
@@ -45,6 +44,7 @@ from robustdrl.experiments.worker import (
     STAGING_PREFIX,
     is_complete,
 )
+from robustdrl.validation import check_int
 
 BACKENDS = ("local", "ray", "inline")
 EXPERIMENT_FILE = "experiment.json"

@@ -117,7 +117,7 @@ def test_host_loop_draws_once_per_episode_and_the_run_folder_records_it(tmp_path
     (["pole_length=0.5:1:2"], "a box is low:high"),
     (["pole_length=0:1"], "must be > 0"),
     (["pole_length"], "expects NAME=LOW:HIGH"),
-    (["pole_length=1:2", "pole_length=2:3"], "names pole_length twice"),
+    (["pole_length=1:2", "pole_length=2:3"], "names 'pole_length' twice"),
 ])
 def test_bad_specifications_are_refused(spec, message, tmp_path, capsys):
     with pytest.raises(InvalidInputError, match=message):

@@ -114,7 +114,9 @@ def off_policy_program(env: Any, pieces: OffPolicyPieces, total_timesteps: int, 
         finished_return = episode_return + reward
         drawn = episode_physics.after(drawn, done)
         if chosen:
-            state = jax.lax.cond(done, lambda s: pieces.episode_start(s, reset_key, step + 1, length + 1),
+            # A key of its own: the reset's key already drew the next initial state.
+            state = jax.lax.cond(done, lambda s: pieces.episode_start(s, jax.random.fold_in(reset_key, 1), step + 1,
+                                                                      length + 1),
                                  lambda s: s, state)
             drawn = (drawn, jnp.where(done, 0, length + 1))
         carry = (state, env_state, jnp.where(done, reset_obs, next_obs),

@@ -33,11 +33,12 @@ def test_omega_never_leaves_the_set():
     state = fresh()
     # Candidates at any logits, however extreme, are in the box.
     assert inside(m2td3.candidates(jnp.array([[-1e4, 1e4], [0.0, 50.0]]), BOX))
-    begin = jax.jit(lambda s, k, step: m2td3.begin_episode(s, k, step, 200, config=dataclasses.replace(
-        TINY, learning_starts=10, omega_noise=50.0), box=BOX))
-    for i in range(200):  # uniform before learning_starts, candidate + huge noise after: clipped into Ω
-        state = begin(state, jax.random.PRNGKey(i), i % 20)
-        assert inside(state.omega), np.asarray(state.omega)
+    begin = jax.jit(jax.vmap(lambda k, step: m2td3.begin_episode(state, k, step, 200, config=dataclasses.replace(
+        TINY, learning_starts=10, omega_noise=50.0), box=BOX).omega))
+    # Uniform before learning_starts, candidate + huge noise after: clipped into Ω.
+    omegas = begin(jax.random.split(jax.random.PRNGKey(0), 200), jnp.arange(200) % 20)
+    assert inside(omegas), np.asarray(omegas)
+    assert len(np.unique(np.asarray(omegas), axis=0)) > 100  # and drawn afresh each episode
     # The target's smoothed ω, from ω on the bounds with huge noise, is clipped into Ω too.
     config = dataclasses.replace(TINY, omega_smoothing=100.0, omega_smoothing_clip=100.0)
     omega = jnp.tile(jnp.array([[0.5, 2.0]]), (64, 1))
@@ -74,14 +75,15 @@ def one_step_batch(key, n, worst):
 def test_candidates_converge_to_the_known_worst_omega():
     worst = jnp.array([0.3, 0.6])
     box = OmegaBox(("a", "b"), (0.0, 0.0), (1.0, 1.0))
-    # A faster candidate rate than the public code's 3e-4 (a unit test's budget); everything else as M2TD3.
-    config = M2TD3Config(actor_hidden=(64, 64), critic_hidden=(64, 64), batch_size=256, learning_rate=1e-3,
-                         omega_lr=2e-2, learning_starts=0)
+    # Faster rates than the public code's 1e-3 and 3e-4 and smaller networks (a unit test's budget);
+    # everything else as M2TD3.
+    config = M2TD3Config(actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=128, learning_rate=2e-3,
+                         omega_lr=4e-2, learning_starts=0)
     state = m2td3.init(jax.random.PRNGKey(0), OBS_DIM, ACTION_DIM, config, box).replace(prob_step=jnp.float32(1e-2))
     buffer = replay_add(replay_init(20_000, (OBS_DIM,), (3,), jnp.float32), one_step_batch(jax.random.PRNGKey(1), 20_000, worst))
-    phase = jax.jit(lambda s: m2td3.train_phase(s, buffer, jnp.float32(1.0), n_updates=2000, config=config,
+    phase = jax.jit(lambda s: m2td3.train_phase(s, buffer, jnp.float32(1.0), n_updates=1000, config=config,
                                                 action_dim=ACTION_DIM, box=box)[0])
-    for _ in range(3):
+    for _ in range(2):
         state = phase(state)
     obs = jnp.ones((256, OBS_DIM))
     chosen = int(m2td3.worst_candidate(state, obs, config=config, action_dim=ACTION_DIM, box=box))

@@ -25,11 +25,18 @@ from robustdrl.pretrained import (
 NAMES = list_pretrained()
 
 
+# MuJoCo's representatives come from one env: the others' policies are the same kinds of file and
+# agent on costlier episodes (every model is checked in the second tier).
+MUJOCO_REPRESENTED = ("hopper",)
+
+
 def representatives() -> list[str]:
-    """One model per (experiment, algo, penalize, risk measure, randomisation): cheap enough for the
-    default suite."""
+    """One model per (experiment, algo, penalize, risk measure, randomisation), MuJoCo's from
+    MUJOCO_REPRESENTED only: cheap enough for the default suite."""
     seen, chosen = set(), []
     for name in NAMES:
+        if is_mujoco(pretrained_info(name)["run"]["env_id"]) and name.split("/")[0] not in MUJOCO_REPRESENTED:
+            continue
         run_info = pretrained_info(name)["run"]
         key = (name.split("/")[0], run_info["algo"], run_info["penalize"],
                run_info["config"].get("risk"), str(run_info.get("randomize")))

@@ -1,3 +1,5 @@
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -128,12 +130,15 @@ def test_train_phase_equals_step_by_step_updates():
     )
     buffer = replay_add(replay_init(n, (3,)), data)
     state = qrdqn.init(jax.random.PRNGKey(5), (3,), N_ACTIONS, CFG, 1.0, "both")
-    phased, _ = qrdqn.train_phase(state, buffer, jnp.int32(0), n_updates=4, config=CFG, n_actions=N_ACTIONS)
+    # Compiled, as the loops run them (op by op, the same arithmetic takes seconds to dispatch).
+    phased, _ = jax.jit(functools.partial(qrdqn.train_phase, n_updates=4, config=CFG, n_actions=N_ACTIONS))(
+        state, buffer, jnp.int32(0))
     _, sample_key = jax.random.split(state.key)
     indices = replay_sample_indices(buffer, sample_key, (4, CFG.batch_size))
+    update = jax.jit(functools.partial(qrdqn.update, config=CFG, n_actions=N_ACTIONS))
     manual = state
     for k in range(4):
-        manual, _ = qrdqn.update(manual, replay_gather(buffer, indices[k]), config=CFG, n_actions=N_ACTIONS)
+        manual, _ = update(manual, replay_gather(buffer, indices[k]))
     for a, b in zip(jax.tree.leaves(phased.params), jax.tree.leaves(manual.params), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     assert int(phased.n_updates) == 4
@@ -157,10 +162,12 @@ def test_update_decreases_the_loss_on_a_fixed_batch():
         reward=jnp.asarray(rng.normal(size=16), jnp.float32), next_obs=jnp.asarray(rng.normal(size=(16, 3)), jnp.float32),
         terminated=jnp.ones(16, bool), truncated=jnp.zeros(16, bool),
     )
-    state = qrdqn.init(jax.random.PRNGKey(0), (3,), N_ACTIONS, QRDQNConfig(n_quantiles=4, hidden=(32,)))
+    config = QRDQNConfig(n_quantiles=4, hidden=(32,))
+    state = qrdqn.init(jax.random.PRNGKey(0), (3,), N_ACTIONS, config)
+    update = jax.jit(functools.partial(qrdqn.update, config=config, n_actions=N_ACTIONS))
     losses = []
     for _ in range(50):
-        state, metrics = qrdqn.update(state, batch, config=QRDQNConfig(n_quantiles=4, hidden=(32,)), n_actions=N_ACTIONS)
+        state, metrics = update(state, batch)
         losses.append(float(metrics["loss"]))
     assert losses[-1] < 0.5 * losses[0]
 

@@ -33,7 +33,7 @@ from robustdrl.runs import flatten_pytree
 # (algo, env, config, alpha, steps, checkpoint_every, overrides): small but past learning_starts,
 # with several training phases before and after the interruption.
 CASES = {
-    "qrdqn": ("qrdqn", "CartPole-v1", "cartpole", 1.0, 1200, 300, {"learning_starts": 200}),
+    "qrdqn": ("qrdqn", "CartPole-v1", "cartpole", 1.0, 800, 200, {"learning_starts": 150}),
     "tqc": ("tqc", "Pendulum-v1", "tqc-default", 2.0, 360, 120,
             {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}),
     "sac": ("sac", "Pendulum-v1", "sac-default", 0.0, 360, 120,
@@ -239,14 +239,14 @@ def test_cli_fast_path_killed_by_sigkill_resumes_exactly(tmp_path):
 
 
 FAST_CASES = {
-    "qrdqn": ("qrdqn", "CartPole-v1", "cartpole", [0.0, 1.0], 2000, 512, {"learning_starts": 768}),
+    "qrdqn": ("qrdqn", "CartPole-v1", "cartpole", [0.0, 1.0], 1200, 384, {"learning_starts": 512}),
     "tqc": ("tqc", "Pendulum-v1", "tqc-default", [0.0, 1.0], 300, 60,
             {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}),
     "sac": ("sac", "Pendulum-v1", "sac-default", [0.0], 300, 60,
             {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}),
     "td3": ("td3", "Pendulum-v1", "td3-default", [0.0], 300, 60,
             {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}),
-    "ppo": ("ppo", "CartPole-v1", "ppo-cartpole", [0.0], 4096, 1024, {"n_steps": 64}),
+    "ppo": ("ppo", "CartPole-v1", "ppo-cartpole", [0.0], 1536, 512, {"n_steps": 64}),
 }
 
 

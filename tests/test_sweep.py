@@ -99,6 +99,19 @@ def test_cells_units_and_ids(tiny_file):
     assert experiment.evaluation.values == (0.8, 1.6) and experiment.evaluation.episodes == 2
 
 
+def test_loop_key_sends_cells_to_the_fast_path_or_the_host_loop(tmp_path):
+    path = tmp_path / "loops.yaml"
+    path.write_text(TINY.replace("steps: 640\n", "steps: 640\nloop: gymnasium\n").replace(
+        "    config: ppo-cartpole\n", "    config: ppo-cartpole\n    loop: jax\n"))
+    experiment = load_experiment(path)
+    # The file's default sends QR-DQN to the host loop (one unit per cell); PPO's entry takes the fast path.
+    assert [(u["kind"], len(u["cells"])) for u in build_units(experiment.cells())] == [("host", 1)] * 4 + [("fast", 1)]
+    # A non-default loop changes the numbers: it is in the normal form; auto (the default) is not.
+    assert {a.get("loop") for a in experiment.to_json()["algos"]} == {"gymnasium", "jax"}
+    assert all("loop" not in a for a in load_experiment("cartpole").to_json()["algos"])
+    assert {u["kind"] for u in build_units(load_experiment("pendulum").cells())} == {"fast"}
+
+
 def test_the_repo_experiment_files_are_the_packaged_ones():
     names = shipped_experiments()
     assert names == ["acrobot", "acrobot_measures", "cartpole", "cartpole_measures", "halfcheetah", "hopper", "pendulum",
@@ -143,6 +156,11 @@ BAD_FILES = {
                                           {"envs": "[Pendulum-v1]", "evaluation": "{param: mass, values: [1.0]}"}),
     "alpha on an algo without a distributional critic": ("", "algos[0].alpha: ppo has no distributional critic",
                                                          {"algo": "ppo", "config": "ppo-cartpole"}),
+    "unknown loop": ("", "loop: must be one of auto, jax, gymnasium; got 'fast'", None, {"loop": "fast"}),
+    "unknown entry loop": ("", "algos[0].loop: must be one of auto, jax, gymnasium", {"loop": "gpu"}),
+    "fast path on a host-only env": ("", "algos[0].loop: loop jax needs a JAX-native env; Hopper-v5 is not one",
+                                     {"algo": "tqc", "config": "tqc-default", "loop": "jax"},
+                                     {"envs": "[Hopper-v5]", "evaluation": "{param: mass_scale, values: [1.0]}"}),
 }
 
 

@@ -1,6 +1,5 @@
 """TQC with the std-penalised actor: the mathematics of docs/design.md §1 on constructed cases."""
 
-import subprocess
 import sys
 
 import jax
@@ -11,6 +10,7 @@ import pytest
 from robustdrl import ALGOS, TQC, InvalidInputError, TQCConfig
 from robustdrl.agents import actor_critic as sac_core
 from robustdrl.agents import tqc
+from robustdrl.cli import main
 from robustdrl.losses import quantile_huber_loss
 from robustdrl.replay import Transition
 from robustdrl.risk import quantile_fractions
@@ -233,11 +233,14 @@ def test_bad_inputs():
         TQC("Pendulum-v1", n_critics=0)
 
 
-def test_cli_refuses_a_discrete_env_in_one_line(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "robustdrl.cli", "train", "--algo", "tqc", "--env", "CartPole-v1", "--steps", "10",
-         "--out", str(tmp_path / "run")], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 2
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and "continuous" in lines[0] and "Traceback" not in result.stderr
+def test_cli_refuses_a_discrete_env_in_one_line(tmp_path, monkeypatch, capsys):
+    # The console entry point in this process (a child interpreter would only add its start-up).
+    monkeypatch.setattr(sys, "argv", ["robustdrl", "train", "--algo", "tqc", "--env", "CartPole-v1", "--steps", "10",
+                                      "--out", str(tmp_path / "run")])
+    with pytest.raises(SystemExit) as exit_info:
+        main()
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "continuous" in lines[0] and "Traceback" not in err
     assert not (tmp_path / "run").exists()

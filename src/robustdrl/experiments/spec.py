@@ -71,9 +71,15 @@ from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, check_risk_param
 from robustdrl.validation import INT_LIMIT, SEED_LIMIT, finite_float, show
 
 TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers",
-            "checkpoint_every")
+            "checkpoint_every", "loop")
 DEFAULT_CHECKPOINT_EVERY = 10_000
-ALGO_KEYS = ("algo", "config", "label", "risk", "alpha", "penalize", "steps", "seeds", "overrides", "randomize")
+ALGO_KEYS = ("algo", "config", "label", "risk", "alpha", "penalize", "steps", "seeds", "overrides", "randomize", "loop")
+# Which training loop a cell takes: auto (the fast path for the algorithms in
+# robustdrl.fastpath.AUTO_FAST_ALGOS on JAX-native envs, else the host loop), jax (the fast path:
+# every seed of an entry vmapped in one program) or gymnasium (the host loop). A cell's numbers
+# depend on its loop, so a non-default loop is part of the experiment's normal form.
+LOOPS = ("auto", "jax", "gymnasium")
+DEFAULT_LOOP = "auto"
 EVALUATION_KEYS = ("param", "values", "episodes", "seed", "set", "set_points", "search")
 SEARCH_KEYS = ("budget", "episodes_per_candidate", "fresh_episodes")
 QUICK_KEYS = ("seeds", "steps", "alpha", "penalize", "values", "episodes")
@@ -124,6 +130,7 @@ class AlgoSpec:
     uses_risk: bool = True
     risk: str = DEFAULT_RISK  # the risk measure; ``alphas`` are its parameters
     randomize: dict[str, Any] | str | None = None  # domain randomisation of the training physics (or a set name)
+    loop: str = DEFAULT_LOOP  # one of LOOPS
 
 
 @dataclass(frozen=True)
@@ -142,6 +149,7 @@ class Cell:
     evaluation: EvaluationSpec
     risk: str = DEFAULT_RISK  # the risk measure; ``alpha`` is its parameter
     randomize: dict[str, Any] | str | None = None  # {name: [low, high] | "low:high" | {values: [...]}} or a set name
+    loop: str = DEFAULT_LOOP  # one of LOOPS
 
     @property
     def cell_id(self) -> str:
@@ -203,10 +211,12 @@ class Experiment:
 
 
 def _without_default_risk(data: dict[str, Any]) -> dict[str, Any]:
-    """The normal form of mean − α·std entries and cells has no ``risk`` key, and of entries and
-    cells without domain randomisation no ``randomize`` key (as before either existed)."""
+    """The normal form of mean − α·std entries and cells has no ``risk`` key, of entries and cells
+    without domain randomisation no ``randomize`` key, and of those on the default loop no ``loop``
+    key (as before any of them existed)."""
     return {k: v for k, v in data.items()
-            if not ((k == "risk" and v == DEFAULT_RISK) or (k == "randomize" and v is None))}
+            if not ((k == "risk" and v == DEFAULT_RISK) or (k == "randomize" and v is None)
+                    or (k == "loop" and v == DEFAULT_LOOP))}
 
 
 def _entry_cells(env: str, spec: AlgoSpec, evaluation: EvaluationSpec) -> list[Cell]:
@@ -214,7 +224,7 @@ def _entry_cells(env: str, spec: AlgoSpec, evaluation: EvaluationSpec) -> list[C
 
     config = spec.config or agent_class(spec.algo).default_config_name(env)
     return [Cell(env, spec.algo, config, spec.label or config, alpha, penalize, seed, spec.steps,
-                 dict(spec.overrides), evaluation, spec.risk, spec.randomize)
+                 dict(spec.overrides), evaluation, spec.risk, spec.randomize, spec.loop)
             for penalize in spec.penalize for alpha in spec.alphas for seed in spec.seeds]
 
 
@@ -378,7 +388,8 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
     tier = "quick" if _check_tier_flags(quick, tier) else tier
     tiers = _read_tiers(check, top)
     reduction = _chosen_tier(check, tiers, tier)
-    algos = [_algo_entry(check, entry, f"algos[{i}]", seeds, steps)
+    loop = _read_loop(check, top, "loop", DEFAULT_LOOP)
+    algos = [_algo_entry(check, entry, f"algos[{i}]", seeds, steps, loop)
              for i, entry in enumerate(check.items(top["algos"], "algos", "algorithm entries"))]
     _check_envs(check, envs, algos, evaluation, tiers)
     _check_distinct_cells(check, envs, algos, evaluation)
@@ -475,10 +486,19 @@ def _check_envs(check: _Checker, envs: list[str], algos: list[AlgoSpec], evaluat
                 _check_grid(check, env, env_id, f"envs[{i}]", evaluation.param, key, grid)
             for j, spec in enumerate(algos):
                 _check_agent(check, spec, f"algos[{j}]", env_id, env)
+                _check_loop(check, spec, f"algos[{j}]", env_id)
             if evaluation.set_name is not None:
                 _check_set(check, evaluation, env_id, env)
         finally:
             env.close()
+
+
+def _check_loop(check: _Checker, spec: AlgoSpec, key: str, env_id: str) -> None:
+    """The fast path runs only on JAX-native envs."""
+    from robustdrl.envs.native import is_native
+
+    if spec.loop == "jax" and not is_native(env_id):
+        check.fail(f"{key}.loop", f"loop jax needs a JAX-native env; {env_id} is not one (use auto or gymnasium)")
 
 
 def _check_grid(check: _Checker, env: Any, env_id: str, env_key: str, param: str, key: str, grid: Sequence[float]) -> None:
@@ -563,7 +583,18 @@ def _check_set(check: _Checker, evaluation: EvaluationSpec, env_id: str, env: An
             check.fail("evaluation.search.budget", str(exc))
 
 
-def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], steps: int | None) -> AlgoSpec:
+def _read_loop(check: _Checker, mapping: dict[str, Any], key: str, default: str) -> str:
+    """A ``loop:`` key (one of :data:`LOOPS`), ``default`` where the mapping has none."""
+    if "loop" not in mapping:
+        return default
+    loop = mapping["loop"]
+    if loop not in LOOPS:
+        check.fail(key, f"must be one of {', '.join(LOOPS)}; got {show(loop)}")
+    return loop
+
+
+def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], steps: int | None,
+                loop: str = DEFAULT_LOOP) -> AlgoSpec:
     from robustdrl.agents.base import agent_class
 
     entry = check.mapping(entry, key, ALGO_KEYS, required=("algo",))
@@ -619,8 +650,14 @@ def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], s
     if randomize is not None and (not isinstance(randomize, dict | str) or not randomize):
         check.fail(f"{key}.randomize", "must be a named uncertainty set (e.g. hopper-2d) or a mapping of parameter "
                    "names to low:high (or [low, high]) or {values: [...]}, e.g. {pole_length: 0.5:2.0}")
+    loop = _read_loop(check, entry, f"{key}.loop", loop)
+    if loop == "jax":
+        from robustdrl.fastpath import FAST_ALGOS
+
+        if algo not in FAST_ALGOS:
+            check.fail(f"{key}.loop", f"{algo} has no fast path; loop jax takes {', '.join(FAST_ALGOS)}")
     return AlgoSpec(algo, config, label, alphas, penalize, entry_steps, entry_seeds, dict(overrides), uses_risk, risk,
-                    randomize)
+                    randomize, loop)
 
 
 def _read_risk(check: _Checker, entry: dict[str, Any], key: str, uses_risk: bool) -> str:

@@ -82,9 +82,13 @@ class SweepSummary:
 
 
 def uses_fast_path(cell: Cell) -> bool:
+    """The cell's ``loop``: jax (the fast path) or gymnasium (the host loop) as its file says; auto
+    takes the fast path for :data:`~robustdrl.fastpath.AUTO_FAST_ALGOS` on JAX-native envs."""
     from robustdrl.envs.native import is_native
     from robustdrl.fastpath import AUTO_FAST_ALGOS
 
+    if cell.loop != "auto":
+        return cell.loop == "jax"
     return cell.algo in AUTO_FAST_ALGOS and is_native(cell.env)
 
 
@@ -101,7 +105,7 @@ def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[
         if uses_fast_path(cell):
             key = (cell.env, cell.algo, cell.config, cell.label, cell.steps,
                    json.dumps(cell.overrides, sort_keys=True), cell.risk, cell.alpha, cell.penalize,
-                   json.dumps(cell.randomize, sort_keys=True))
+                   json.dumps(cell.randomize, sort_keys=True), cell.loop)
             if key not in groups:
                 groups[key] = {"kind": "fast", "cells": [], "checkpoint_every": checkpoint_every}
                 units.append(groups[key])

@@ -1,8 +1,8 @@
 """What runs inside a worker process (local pool or Ray task): train and evaluate one work unit.
 
-A *unit* is one cell, or — on the fast path (a JAX-native env and an algo in
-:data:`robustdrl.fastpath.AUTO_FAST_ALGOS`) — every seed of one (env, algo, config, steps, α,
-penalize) trained as one vmapped program. The driver builds units the same way for every backend,
+A *unit* is one cell, or — on the fast path (the cell's ``loop`` jax, or auto with a JAX-native
+env and an algo in :data:`robustdrl.fastpath.AUTO_FAST_ALGOS`) — every seed of one (env, algo,
+config, steps, α, penalize) trained as one vmapped program. The driver builds units the same way for every backend,
 so a cell's rows do not depend on the backend.
 
 Units arrive as plain JSON-able dicts in memory; results go back as files. Each cell folder is

@@ -9,6 +9,8 @@ description: TQC (alpha in {0, 2, 5}) vs SAC, TD3, domain randomisation, M2TD3 a
 envs: [Pendulum-v1]
 seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
 steps: 20000
+# Every entry's seeds vmapped in one program on the fast path.
+loop: jax
 evaluation:
   param: mass
   values: "0.5:2.0:16"

@@ -32,18 +32,20 @@ MUJOCO_REPRESENTED = ("hopper",)
 
 def representatives() -> list[str]:
     """One model per (experiment, algo, penalize, risk measure, randomisation), MuJoCo's from
-    MUJOCO_REPRESENTED only: cheap enough for the default suite."""
-    seen, chosen = set(), []
+    MUJOCO_REPRESENTED only: cheap enough for the default suite. On MuJoCo the one with the lowest
+    listed return: a hopper that falls ends its episodes early, so it replays fastest."""
+    chosen: dict[tuple, str] = {}
     for name in NAMES:
-        if is_mujoco(pretrained_info(name)["run"]["env_id"]) and name.split("/")[0] not in MUJOCO_REPRESENTED:
-            continue
         run_info = pretrained_info(name)["run"]
+        mujoco = is_mujoco(run_info["env_id"])
+        if mujoco and name.split("/")[0] not in MUJOCO_REPRESENTED:
+            continue
         key = (name.split("/")[0], run_info["algo"], run_info["penalize"],
                run_info["config"].get("risk"), str(run_info.get("randomize")))
-        if key not in seen:
-            seen.add(key)
-            chosen.append(name)
-    return chosen
+        mean = lambda n: pretrained_info(n)["nominal"]["mean"]  # noqa: E731
+        if key not in chosen or (mujoco and mean(name) < mean(chosen[key])):
+            chosen[key] = name
+    return sorted(chosen.values())
 
 
 def check_nominal(name: str) -> None:

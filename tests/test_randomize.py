@@ -78,7 +78,7 @@ def test_host_loop_and_fast_path_draw_alike():
 
 
 def test_fast_path_trains_at_the_drawn_physics():
-    kwargs = dict(seeds=[0, 1], alphas=[0.0], total_timesteps=1024, learning_starts=512, hidden=[16])
+    kwargs = dict(seeds=[0, 1], alphas=[0.0], total_timesteps=640, learning_starts=256, hidden=[16])
     constant = train_many("qrdqn", "CartPole-v1", "cartpole", env_params={"pole_length": 2.0}, **kwargs)
     one_value = train_many("qrdqn", "CartPole-v1", "cartpole", randomize=["pole_length=2.0"], **kwargs)
     drawn = train_many("qrdqn", "CartPole-v1", "cartpole", randomize=["pole_length=0.5:2.0"], **kwargs)

@@ -6,7 +6,6 @@ alternatives (``risk="cvar", risk_param=0.25``; :mod:`robustdrl.risk`).
 """
 
 
-from robustdrl import evaluation, pretrained  # noqa: F401  (they register into robustdrl.registry)
 from robustdrl.agents import (
     ALGOS,
     M2TD3,

@@ -30,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from robustdrl import registry, signals
+from robustdrl import signals
 from robustdrl.errors import InvalidInputError
 from robustdrl.risk import DEFAULT_RISK
 from robustdrl.tables import grid_points, result_table
@@ -487,7 +487,6 @@ def summarize_curves(table: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-registry.register_evaluator(evaluate_policy)  # Agent.evaluate
 
 
 __all__ = [

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from robustdrl import registry, runs
+from robustdrl import runs
 from robustdrl.errors import RunFolderError
 
 PREFIX = "pretrained:"
@@ -213,7 +213,6 @@ def robustness_table(name: str):
     return with_risk_column(rows.reset_index(drop=True))
 
 
-registry.register_loader(PREFIX, load_pretrained)  # Agent.load("pretrained:NAME")
 
 
 __all__ = ["PREFIX", "export_policy", "list_pretrained", "load_pretrained", "pretrained_info", "robustness_table"]

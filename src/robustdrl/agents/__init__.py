@@ -9,9 +9,6 @@ from robustdrl.agents.rarl import RARL, RARLConfig
 from robustdrl.agents.sac import SAC, SACConfig
 from robustdrl.agents.td3 import TD3, TD3Config
 from robustdrl.agents.tqc import TQC, TQCConfig
-from robustdrl.registry import ALGOS, register_algo
-
-for _name, _cls in (("qrdqn", QRDQN), ("tqc", TQC), ("sac", SAC), ("td3", TD3), ("m2td3", M2TD3), ("rarl", RARL), ("ppo", PPO)):
-    register_algo(_name, _cls)
+from robustdrl.registry import ALGOS
 
 __all__ = ["ALGOS", "M2TD3", "M2TD3Config", "PPO", "PPOConfig", "QRDQN", "RARL", "RARLConfig", "SAC", "TQC", "Agent", "OffPolicyAgent", "QRDQNConfig", "SACConfig", "TD3", "TD3Config", "TQCConfig"]

@@ -315,7 +315,7 @@ class Agent:
     def load(cls, path: str | Path, env: str | gym.Env | None = None) -> Agent:
         """Rebuild an agent from a run folder, or from a shipped model named ``pretrained:NAME``
         (see :mod:`robustdrl.pretrained`). Without ``env`` the agent can predict but not learn."""
-        loader = registry.loader_for(path)  # pretrained:NAME (robustdrl.pretrained registers it)
+        loader = registry.loader_for(path)  # pretrained:NAME (robustdrl.pretrained's loader)
         if loader is not None:
             return loader(str(path), env=env)
         info = runs.read_run_config(path)

@@ -206,6 +206,21 @@ def test_invalid_yaml_missing_quick_and_unknown_file(tmp_path, capsys, tiny_file
 # ----------------------------------------------------------------------------------------------
 
 
+def test_derived_tables_are_rebuilt_from_the_cells(reference, tmp_path):
+    from robustdrl.experiments.sweep import rebuild_tables
+    from robustdrl.report import read_sweep_results
+
+    kept = tmp_path / "kept"
+    shutil.copytree(reference, kept, ignore=shutil.ignore_patterns("results.csv", "results.parquet", "report"))
+    assert len(read_sweep_results(kept)) == len(read_table(reference))  # the report rebuilds what is missing
+    assert (kept / "results.csv").read_bytes() == (reference / "results.csv").read_bytes()
+    pd.testing.assert_frame_equal(pd.read_parquet(kept / "results.parquet"), pd.read_parquet(reference / "results.parquet"))
+    (kept / "experiment.json").write_text("{")
+    (kept / "results.csv").unlink()
+    with pytest.raises(InvalidInputError, match=r"cannot rebuild its tables from experiment.json .*JSONDecodeError"):
+        rebuild_tables(kept)
+
+
 def test_sweep_writes_cells_table_and_spec(reference):
     table = read_table(reference)
     assert list(table.columns) == ["env", "algo", "alpha", "penalize", "seed", "param", "value", "episode",

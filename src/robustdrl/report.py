@@ -137,7 +137,8 @@ def summary_table(seeds: pd.DataFrame) -> pd.DataFrame:
 
 
 def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
-    """``results.csv`` checked for the columns the report needs; penalize filled as text."""
+    """``results.csv`` checked for the columns the report needs; penalize filled as text. A sweep
+    folder without it (only ``experiment.json`` and its cells) has it rebuilt from the cells first."""
     from robustdrl.plots import read_results
 
     folder = Path(results_dir)
@@ -145,6 +146,11 @@ def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
         raise InvalidInputError(f"results folder {folder} does not exist" if not folder.exists()
                                 else f"results folder {folder} is not a folder")
     path = folder / "results.csv"
+    if not path.exists() and (folder / "experiment.json").is_file():
+        # A sweep folder kept without its derived tables (as the repository keeps the studies).
+        from robustdrl.experiments.sweep import rebuild_tables
+
+        rebuild_tables(folder)
     if not path.exists():
         raise InvalidInputError(f"results folder {folder} has no results.csv (run `robustdrl sweep` first)")
     table = read_results(path)

@@ -28,6 +28,7 @@ import signal
 import sys
 import time
 import traceback
+import types
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +38,7 @@ from robustdrl import signals
 from robustdrl.errors import InvalidInputError
 from robustdrl.experiments.spec import Cell, Experiment, load_experiment
 from robustdrl.experiments.worker import (
+    CELL_FILE,
     EVALUATION_FILE,
     PARTIAL_PREFIX,
     SEARCH_FILE,
@@ -278,13 +280,16 @@ def read_cell_rows(folder: Path):
 
 def rebuild_results(experiment: Experiment, out: Path) -> int:
     """Write results.csv and results.parquet from the complete cell folders; returns the row count."""
+    # Sweeps with domain-randomised cells add the training distribution ("" for fixed physics).
+    return _write_results(experiment, out, randomised=any(c.randomize for c in experiment.cells()))
+
+
+def _write_results(experiment: Experiment, out: Path, randomised: bool) -> int:
     import pandas as pd
 
     from robustdrl import runs
     from robustdrl.evaluation import RESULT_COLUMNS, with_risk_column
 
-    # Sweeps with domain-randomised cells add the training distribution ("" for fixed physics).
-    randomised = any(c.randomize for c in experiment.cells())
     columns = [*RESULT_COLUMNS, *(["randomize"] if randomised else []), "cell_id"]
     frames = []
     for cell in experiment.cells():
@@ -304,6 +309,41 @@ def rebuild_results(experiment: Experiment, out: Path) -> int:
     runs.atomic_write_bytes(out / RESULTS_PARQUET, buffer.getvalue())
     rebuild_set_results(experiment, out)
     return len(table)
+
+
+@dataclass(frozen=True)
+class _StoredCells:
+    """What rebuild_results reads of an experiment, from a sweep folder's experiment.json and the
+    cell.json of its complete cells."""
+
+    complete: tuple[Cell, ...]
+    set_name: str | None
+
+    def cells(self) -> list[Cell]:
+        return list(self.complete)
+
+    @property
+    def evaluation(self) -> Any:
+        return types.SimpleNamespace(set_name=self.set_name)
+
+
+def rebuild_tables(out: str | Path) -> int:
+    """results.csv, results.parquet and set_results.csv (derived copies of the cells' rows, which a
+    repository need not keep) rebuilt from a sweep folder's experiment.json and complete cells."""
+    out = Path(out)
+    try:
+        spec = json.loads((out / EXPERIMENT_FILE).read_text(encoding="utf-8"))
+        cells = tuple(Cell.from_json(json.loads((out / "cells" / cell_id / CELL_FILE).read_text(encoding="utf-8")))
+                      for cell_id in spec["cells"] if is_complete(out / "cells" / cell_id))
+        set_name = spec["evaluation"].get("set_name")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise InvalidInputError(f"sweep folder {out}: cannot rebuild its tables from experiment.json and the cells "
+                                f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+    stored = _StoredCells(cells, set_name)
+    # Whether the experiment randomises any entry, known from the entries (not only the complete cells).
+    if any("randomize" in entry for entry in spec.get("algos", [])) and not any(c.randomize for c in cells):
+        return _write_results(stored, out, randomised=True)
+    return rebuild_results(stored, out)
 
 
 def _search_row(cell: Cell, data: dict[str, Any]) -> dict[str, Any]:

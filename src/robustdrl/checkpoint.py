@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from robustdrl.errors import RunFolderError
+from robustdrl.runs import _path_key, atomic_write_bytes
 from robustdrl.validation import show
 
 CHECKPOINT_FILE = "checkpoint.safetensors"
@@ -88,8 +89,6 @@ def write_checkpoint(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], 
     """Write ``arrays`` and the JSON document ``meta`` atomically to ``path``."""
     from safetensors.numpy import save
 
-    from robustdrl.runs import atomic_write_bytes
-
     arrays = {name: np.asarray(value, order="C") for name, value in arrays.items()}  # keeps 0-d arrays 0-d
     document = {"format": CHECKPOINT_FORMAT, **_json_safe(dict(meta))}
     document["sha256"] = _digest(arrays, document)
@@ -151,8 +150,6 @@ def prefixed(arrays: Mapping[str, np.ndarray], prefix: str) -> dict[str, np.ndar
 def restore_pytree(arrays: Mapping[str, np.ndarray], template: Any, what: str) -> Any:
     """``template`` with its leaves taken from ``arrays`` (names, shapes and dtypes checked)."""
     import jax
-
-    from robustdrl.runs import _path_key
 
     leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
     leaves = []

@@ -31,7 +31,11 @@ import numpy as np
 import pandas as pd
 
 from robustdrl import signals
+from robustdrl.agents.base import Agent
+from robustdrl.envs import make_env
+from robustdrl.envs.native import is_native
 from robustdrl.errors import InvalidInputError
+from robustdrl.fastpath import FAST_ALGOS, evaluate_points
 from robustdrl.risk import DEFAULT_RISK
 from robustdrl.tables import grid_points, result_table
 from robustdrl.validation import check_seed, finite_float, show
@@ -48,7 +52,6 @@ POINT_KEYS = [*CURVE_KEYS, "value"]
 
 def as_batch_policy(policy: Any) -> tuple[BatchPolicy, dict[str, Any]]:
     """A function from a batch of observations to a batch of actions, plus run metadata if any."""
-    from robustdrl.agents.base import Agent
 
     if isinstance(policy, str | Path):
         policy = Agent.load(policy)
@@ -117,7 +120,6 @@ def run_episodes(policy: BatchPolicy, env_fns: list[Callable[[], gym.Env]], seed
 
 def _check_fits(policy: Any, env: gym.Env, env_id: str) -> None:
     """An agent's spaces against the env it is about to be evaluated on."""
-    from robustdrl.agents.base import Agent
 
     if not isinstance(policy, Agent):
         return
@@ -139,7 +141,6 @@ def _check_episodes_and_seed(episodes: Any, seed: Any) -> None:
 def evaluate_policy(policy: Any, env_id: str, episodes: int = 20, seed: int = 0,
                     env_params: dict[str, Any] | None = None) -> dict[str, Any]:
     """Return statistics of ``episodes`` episodes (episode i reset with seed ``seed + i``)."""
-    from robustdrl.envs import make_env
 
     _check_episodes_and_seed(episodes, seed)
     batch_policy, meta = as_batch_policy(policy)
@@ -270,7 +271,6 @@ def _check_axes(param: str | Mapping[str, Any], values: Sequence[float] | str | 
 def _resolve_policy(policy: Any, env_id: str | None, env_params: dict[str, Any] | None
                     ) -> tuple[Any, str, dict[str, Any]]:
     """A loaded policy, its env id (the agent's by default) and the fixed params (its training ones)."""
-    from robustdrl.agents.base import Agent
 
     if isinstance(policy, str | Path):
         policy = Agent.load(policy)
@@ -284,7 +284,6 @@ def _resolve_policy(policy: Any, env_id: str | None, env_params: dict[str, Any] 
 
 def check_physics(policy: Any, env_id: str, fixed: Mapping[str, Any], axes: Mapping[str, Sequence[float]]) -> None:
     """The env id, the fixed params and every value of every axis, before any episode runs."""
-    from robustdrl.envs import make_env
 
     probe = make_env(env_id, **fixed)
     try:
@@ -301,9 +300,6 @@ BACKENDS = ("gymnasium", "jax", "auto")
 
 def uses_jax(policy: Any, env_id: str, backend: str) -> bool:
     """Whether episodes run JAX-native: ``jax`` demands it, ``auto`` takes it for our agents on native envs."""
-    from robustdrl.agents.base import Agent
-    from robustdrl.envs.native import is_native
-    from robustdrl.fastpath import FAST_ALGOS
 
     if backend not in BACKENDS:
         raise InvalidInputError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
@@ -324,11 +320,9 @@ def episode_returns(policy: Any, env_id: str, points: Sequence[Mapping[str, floa
     The same seeds at every point (common random numbers). On the Gymnasium backend episode ``j``
     is reset with ``seeds[j]``; on the JAX-native one with ``PRNGKey(seeds[j])``.
     """
-    from robustdrl.envs import make_env
 
     fixed = dict(fixed or {})
     if uses_jax(policy, env_id, backend):
-        from robustdrl.fastpath import evaluate_points
 
         return evaluate_points(policy, [{**fixed, **p} for p in points], seeds)
     batch_policy, _ = as_batch_policy(policy)
@@ -485,7 +479,6 @@ def summarize_curves(table: pd.DataFrame) -> pd.DataFrame:
             **{f"best_{c}": float(best[c]) for c in coords},
         })
     return pd.DataFrame(rows)
-
 
 
 

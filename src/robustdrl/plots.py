@@ -19,13 +19,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from robustdrl.envs.params import nominal_value
 from robustdrl.errors import InvalidInputError
-from robustdrl.evaluation import coordinate_columns, with_risk_column
+from robustdrl.evaluation import _bootstrap_ci, coordinate_columns, with_risk_column
+from robustdrl.pretrained import robustness_table
 from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, risk_label
+from robustdrl.runs import atomic_write_bytes, atomic_write_text
 
 REQUIRED_COLUMNS = ["env", "algo", "alpha", "penalize", "param", "value", "return"]
 FIGURE_FORMATS = {".png": "png", ".pdf": "pdf"}
-
 
 
 def figure_format(out: Path) -> str:
@@ -57,7 +59,6 @@ def read_results(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> pd.D
     tables = []
     for path in paths:
         if str(path).startswith("pretrained:"):
-            from robustdrl.pretrained import robustness_table
 
             tables.append(robustness_table(str(path)).assign(source=str(path)))
             continue
@@ -135,7 +136,6 @@ def robustness_data(table: pd.DataFrame, confidence: float = 0.95, n_resamples: 
     episodes within a seed only estimate its mean. A point with a single training seed (or a table
     without a ``seed`` column: one policy) takes its CI over that seed's episodes (``ci_over`` =
     ``episodes``). ``*_normalized`` divide each curve by its largest mean in absolute value."""
-    from robustdrl.evaluation import _bootstrap_ci
 
     table = with_risk_column(_with_curve_names(table))
     if "randomize" not in table:
@@ -204,7 +204,6 @@ def _robustness_figure(summary: pd.DataFrame, normalize: bool, nominal: float | 
 def _draw_robustness_panel(ax, panel: pd.DataFrame, colours: dict[str, str], normalize: bool,
                            nominal: float | None) -> None:
     """One (env, param) panel: a line and shaded CI per agent, the training value starred."""
-    from robustdrl.envs.params import nominal_value
 
     env, param = panel["env"].iloc[0], panel["param"].iloc[0]
     star_x = nominal if nominal is not None else nominal_value(str(env), str(param))
@@ -235,7 +234,6 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
     figure as CSV (``out`` with the suffix ``.csv``). Written atomically; the format (PNG or PDF)
     follows ``out``'s extension.
     """
-    from robustdrl.runs import atomic_write_bytes, atomic_write_text
 
     out = Path(out)
     fmt = figure_format(out)
@@ -249,8 +247,6 @@ def plot_robustness(table: pd.DataFrame, out: str | os.PathLike, normalize: bool
 
 def _heatmap_slice(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] | None) -> pd.DataFrame:
     """The rows with every other parameter at its given value, else at the grid value nearest nominal."""
-    from robustdrl.envs.params import nominal_value
-    from robustdrl.evaluation import coordinate_columns
 
     coords = coordinate_columns(table)
     for name in (x, y):
@@ -273,8 +269,6 @@ def heatmap_figure(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] 
     """The figure of :func:`plot_heatmap` (a matplotlib ``Figure`` on an Agg canvas)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-
-    from robustdrl.envs.params import nominal_value
 
     if table.empty:
         raise InvalidInputError("results have no rows")
@@ -314,7 +308,6 @@ def plot_heatmap(table: pd.DataFrame, out: str | os.PathLike, x: str, y: str,
     Parameters other than ``x`` and ``y`` are held at ``fixed`` values, else at the grid value nearest
     their nominal. Written atomically; the format follows ``out``'s extension.
     """
-    from robustdrl.runs import atomic_write_bytes
 
     out = Path(out)
     fmt = figure_format(out)

@@ -33,7 +33,11 @@ from typing import Any
 import numpy as np
 
 from robustdrl import runs
-from robustdrl.errors import RunFolderError
+from robustdrl.agents.base import Agent, check_description
+from robustdrl.errors import InvalidInputError, RunFolderError
+from robustdrl.evaluation import with_risk_column
+from robustdrl.risk import DEFAULT_RISK, check_risk_param
+from robustdrl.validation import check_alpha, check_penalize, check_value
 
 PREFIX = "pretrained:"
 INDEX_FILE = "index.json"
@@ -87,10 +91,6 @@ def pretrained_info(name: str) -> dict[str, Any]:
 def _check_entry(key: str, entry: Any) -> dict[str, Any]:
     """One index entry with what readers of it use checked: the file, its checksum, the run's
     description and the nominal return."""
-    from robustdrl.agents.base import check_description
-    from robustdrl.errors import InvalidInputError
-    from robustdrl.risk import DEFAULT_RISK, check_risk_param
-    from robustdrl.validation import check_alpha, check_penalize, check_value
 
     try:
         if not isinstance(entry, dict):
@@ -116,8 +116,6 @@ def _check_entry(key: str, entry: Any) -> dict[str, Any]:
 
 
 def _check_nominal(nominal: Any) -> None:
-    from robustdrl.errors import InvalidInputError
-    from robustdrl.validation import check_value
 
     if not isinstance(nominal, dict):
         raise InvalidInputError("nominal must be an object")
@@ -141,8 +139,6 @@ def load_pretrained(name: str, env: Any = None):
     """A shipped model as an agent (it predicts; see the module docstring)."""
     import jax
     import jax.numpy as jnp
-
-    from robustdrl.agents.base import Agent
 
     entry = pretrained_info(name)
     path = data_dir() / entry["file"]
@@ -208,10 +204,8 @@ def robustness_table(name: str):
     rows = table[table["model"] == key.split("/", 1)[1]].drop(columns=["model"])
     if rows.empty:
         raise RunFolderError(f"{PREFIX}{key}: no robustness rows in {path}")
-    from robustdrl.evaluation import with_risk_column
 
     return with_risk_column(rows.reset_index(drop=True))
-
 
 
 

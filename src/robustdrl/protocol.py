@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from robustdrl import load
 from robustdrl.envs.params import UncertaintySet, get_uncertainty_set
 from robustdrl.errors import InvalidInputError
 from robustdrl.evaluation import coordinate_columns, evaluate_robustness
@@ -59,7 +60,6 @@ def evaluate_on_set(policy: Any, set_name: str, points: int = FIELD_POINTS, epis
     then be a run folder or ``pretrained:NAME``, which each process loads); the episodes, hence the
     table, are the same as with one.
     """
-    from robustdrl import load
 
     agent = load(policy) if isinstance(policy, str | os.PathLike) else policy
     env_id = getattr(agent, "env_id", None)

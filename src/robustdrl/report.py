@@ -38,8 +38,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from robustdrl.envs.params import nominal_value
 from robustdrl.errors import InvalidInputError
+from robustdrl.evaluation import coordinate_columns, with_risk_column
+from robustdrl.experiments.spec import load_experiment
+from robustdrl.experiments.sweep import rebuild_tables
+from robustdrl.plots import plot_heatmap, plot_robustness, read_results
 from robustdrl.risk import DEFAULT_RISK, risk_label, risk_measure
+from robustdrl.runs import atomic_write_bytes, atomic_write_text
 
 REPORT_COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "return"]
 METRICS_COLUMNS = ["step", "episode_return"]
@@ -86,7 +92,6 @@ def iqm_ci(values: np.ndarray, confidence: float = CONFIDENCE, n_resamples: int 
 
 def nominal_grid_value(env: str, param: str, values: np.ndarray) -> float:
     """The grid value closest to the parameter's nominal (training) value; the middle one if unknown."""
-    from robustdrl.envs.params import nominal_value
 
     grid = np.unique(np.asarray(values, np.float64))
     target = nominal_value(str(env), str(param))
@@ -139,7 +144,6 @@ def summary_table(seeds: pd.DataFrame) -> pd.DataFrame:
 def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
     """``results.csv`` checked for the columns the report needs; penalize filled as text. A sweep
     folder without it (only ``experiment.json`` and its cells) has it rebuilt from the cells first."""
-    from robustdrl.plots import read_results
 
     folder = Path(results_dir)
     if not folder.is_dir():
@@ -148,8 +152,6 @@ def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
     path = folder / "results.csv"
     if not path.exists() and (folder / "experiment.json").is_file():
         # A sweep folder kept without its derived tables (as the repository keeps the studies).
-        from robustdrl.experiments.sweep import rebuild_tables
-
         rebuild_tables(folder)
     if not path.exists():
         raise InvalidInputError(f"results folder {folder} has no results.csv (run `robustdrl sweep` first)")
@@ -250,7 +252,6 @@ def seed_band(per_seed: np.ndarray, key: Any, confidence: float = CONFIDENCE, n_
 
 def _save_figure(fig, stem: Path, data: pd.DataFrame | None = None) -> list[Path]:
     """PNG and PDF, each rendered in memory and renamed into place, and the data drawn as CSV."""
-    from robustdrl.runs import atomic_write_bytes, atomic_write_text
 
     if data is not None:
         atomic_write_text(stem.with_suffix(".csv"), data.to_csv(index=False, float_format="%.6g"))
@@ -265,7 +266,6 @@ def _save_figure(fig, stem: Path, data: pd.DataFrame | None = None) -> list[Path
 
 
 def _robustness_figures(table: pd.DataFrame, stem: Path, normalize: bool) -> list[Path]:
-    from robustdrl.plots import plot_robustness
 
     return [plot_robustness(table, stem.with_suffix(ext), normalize=normalize) for ext in (".png", ".pdf")]
 
@@ -386,8 +386,6 @@ def _with_agent_keys(table: pd.DataFrame) -> pd.DataFrame:
 
 def _set_heatmap(results_dir: Path, baselines: set[str], stem: Path) -> list[Path]:
     """The heatmap of set_results.csv when its set has two parameters (else nothing)."""
-    from robustdrl.evaluation import coordinate_columns
-    from robustdrl.plots import plot_heatmap
 
     path = results_dir / "set_results.csv"
     if not path.is_file():
@@ -402,7 +400,6 @@ def _set_heatmap(results_dir: Path, baselines: set[str], stem: Path) -> list[Pat
 
 def _set_grid_worst(results_dir: Path) -> pd.DataFrame | None:
     """Per agent and seed: the worst mean over the set's grid (in-sample)."""
-    from robustdrl.evaluation import coordinate_columns, with_risk_column
 
     path = results_dir / "set_results.csv"
     if not path.is_file():
@@ -417,7 +414,6 @@ def search_lines(results_dir: Path) -> list[str]:
     path = results_dir / "search.csv"
     if not path.is_file():
         return []
-    from robustdrl.evaluation import with_risk_column
 
     search = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str})))
     grid = _set_grid_worst(results_dir)
@@ -556,7 +552,6 @@ def _tier_description(experiment: dict[str, Any]) -> str:
     """The description of a named tier of a shipped (or still present) experiment file, if any."""
     if not experiment.get("tier") or not experiment.get("name"):
         return ""
-    from robustdrl.experiments.spec import load_experiment
 
     try:
         return load_experiment(experiment["name"], tier=experiment["tier"]).tier_description
@@ -623,7 +618,6 @@ def make_report(results_dir: str | os.PathLike, out_dir: str | os.PathLike | Non
     ``out_dir`` defaults to ``RESULTS_DIR/report``. Missing or malformed inputs raise
     :class:`~robustdrl.errors.InvalidInputError` before anything is written.
     """
-    from robustdrl.runs import atomic_write_text
 
     results_dir = Path(results_dir)
     table = read_sweep_results(results_dir)

@@ -31,7 +31,17 @@ from typing import Any
 
 import numpy as np
 
+from robustdrl.envs import make_env
+from robustdrl.envs.params import UncertaintySet, get_uncertainty_set
 from robustdrl.errors import InvalidInputError
+from robustdrl.evaluation import (
+    _bootstrap_ci,
+    _resolve_policy,
+    check_physics,
+    episode_returns,
+    grid_points,
+    uses_jax,
+)
 from robustdrl.validation import check_int
 
 FRESH_SEED_OFFSET = 1_000_000  # fresh episodes use seeds far from the search's
@@ -110,7 +120,6 @@ def plan_budget(budget: int, dims: int, episodes_per_candidate: int) -> SearchPl
 
 
 def _fresh(objective: Objective, point: dict[str, float], seeds: list[int]) -> tuple[float, tuple[float, float]]:
-    from robustdrl.evaluation import _bootstrap_ci
 
     returns = np.asarray(objective([point], seeds), np.float64)[0]
     low, high = _bootstrap_ci(returns, 0.95, 2000, np.random.default_rng(0))
@@ -188,7 +197,6 @@ def minimize_return(objective: Objective, bounds: Mapping[str, tuple[float, floa
 def _grid_worst(objective: Objective, bounds: Mapping[str, tuple[float, float]], budget: int,
                 episodes_per_candidate: int, seed: int) -> tuple[int, dict[str, float], float]:
     """(values per dimension, worst point, its mean) of the largest full grid within the budget."""
-    from robustdrl.evaluation import grid_points
 
     dims = len(bounds)
     k = int(math.floor((budget // episodes_per_candidate) ** (1.0 / dims) + 1e-9))
@@ -243,7 +251,6 @@ def parse_bounds(items: Sequence[str]) -> dict[str, tuple[float, float]]:
 def resolve_bounds(uncertainty_set: Any, env_id: str, family: Any) -> tuple[str, dict[str, tuple[float, float]]]:
     """A set name, an :class:`~robustdrl.envs.params.UncertaintySet` or a mapping name -> (low, high),
     checked against the env: known parameters, bounds inside their valid ranges, low < high."""
-    from robustdrl.envs.params import UncertaintySet, get_uncertainty_set
 
     if isinstance(uncertainty_set, str):
         uncertainty_set = get_uncertainty_set(uncertainty_set, env_id)
@@ -278,8 +285,6 @@ def worst_case_search(policy: Any, uncertainty_set: Any, budget: int = 2000, epi
       env_params: parameters outside the set, held fixed (the agent's training params by default).
       backend: ``auto`` runs our agents on JAX-native envs natively, the rest on Gymnasium.
     """
-    from robustdrl.envs import make_env
-    from robustdrl.evaluation import _resolve_policy, check_physics, episode_returns, uses_jax
 
     _check_int(budget, "the search budget", 1)
     _check_int(episodes_per_candidate, "episodes per candidate", 1)

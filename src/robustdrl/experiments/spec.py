@@ -66,9 +66,18 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from robustdrl.agents import ALGOS
+from robustdrl.agents.base import agent_class
+from robustdrl.envs import make_env
+from robustdrl.envs.native import is_native
+from robustdrl.envs.params import get_uncertainty_set
 from robustdrl.errors import InvalidInputError
+from robustdrl.evaluation import parse_values
+from robustdrl.fastpath import FAST_ALGOS
+from robustdrl.randomize import make_randomization
 from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, check_risk_param
-from robustdrl.validation import INT_LIMIT, SEED_LIMIT, finite_float, show
+from robustdrl.search import plan_budget
+from robustdrl.validation import INT_LIMIT, PENALIZE_MODES, SEED_LIMIT, finite_float, replace_config, show
 
 TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers",
             "checkpoint_every", "loop")
@@ -220,7 +229,6 @@ def _without_default_risk(data: dict[str, Any]) -> dict[str, Any]:
 
 
 def _entry_cells(env: str, spec: AlgoSpec, evaluation: EvaluationSpec) -> list[Cell]:
-    from robustdrl.agents.base import agent_class
 
     config = spec.config or agent_class(spec.algo).default_config_name(env)
     return [Cell(env, spec.algo, config, spec.label or config, alpha, penalize, seed, spec.steps,
@@ -330,7 +338,6 @@ class _Checker:
         return tuple(alphas)
 
     def penalize(self, value: Any, key: str) -> tuple[str, ...]:
-        from robustdrl.validation import PENALIZE_MODES
 
         modes = []
         for i, mode in enumerate(self.items(value, key, f"modes ({', '.join(PENALIZE_MODES)})")):
@@ -341,7 +348,6 @@ class _Checker:
         return tuple(modes)
 
     def values(self, value: Any, key: str) -> tuple[float, ...]:
-        from robustdrl.evaluation import parse_values
 
         if isinstance(value, str):
             try:
@@ -472,7 +478,6 @@ def _check_envs(check: _Checker, envs: list[str], algos: list[AlgoSpec], evaluat
                 tiers: dict[str, dict[str, Any]]) -> None:
     """Each env is built once: the grids (full and every tier's) fit its parameter space, every
     algos entry's agent can be built on it, and the uncertainty set (if any) exists there."""
-    from robustdrl.envs import make_env
 
     grids = [("evaluation.values", evaluation.values)] + [
         (f"{_tier_key(name)}.values", t["values"]) for name, t in tiers.items() if "values" in t]
@@ -495,7 +500,6 @@ def _check_envs(check: _Checker, envs: list[str], algos: list[AlgoSpec], evaluat
 
 def _check_loop(check: _Checker, spec: AlgoSpec, key: str, env_id: str) -> None:
     """The fast path runs only on JAX-native envs."""
-    from robustdrl.envs.native import is_native
 
     if spec.loop == "jax" and not is_native(env_id):
         check.fail(f"{key}.loop", f"loop jax needs a JAX-native env; {env_id} is not one (use auto or gymnasium)")
@@ -531,7 +535,6 @@ def _check_distinct_cells(check: _Checker, envs: list[str], algos: list[AlgoSpec
 def _tier_algos(check: _Checker, envs: list[str], algos: list[AlgoSpec], reduction: dict[str, Any],
                 tier: str) -> list[AlgoSpec]:
     """The algos entries the tier keeps, with its configs and steps; its configs checked on every env."""
-    from robustdrl.envs import make_env
 
     kept = [a for a in (_tier_entry(a, reduction) for a in algos) if a is not None]
     where = _tier_key(tier)
@@ -568,8 +571,6 @@ def _set_and_search(check: _Checker, ev: dict[str, Any]) -> dict[str, Any]:
 
 def _check_set(check: _Checker, evaluation: EvaluationSpec, env_id: str, env: Any) -> None:
     """The set exists for the env, its bounds are valid there, and the search budget is enough."""
-    from robustdrl.envs.params import get_uncertainty_set
-    from robustdrl.search import plan_budget
 
     try:
         chosen = get_uncertainty_set(evaluation.set_name, env_id)
@@ -595,7 +596,6 @@ def _read_loop(check: _Checker, mapping: dict[str, Any], key: str, default: str)
 
 def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], steps: int | None,
                 loop: str = DEFAULT_LOOP) -> AlgoSpec:
-    from robustdrl.agents.base import agent_class
 
     entry = check.mapping(entry, key, ALGO_KEYS, required=("algo",))
     algo = check.string(entry["algo"], f"{key}.algo")
@@ -652,7 +652,6 @@ def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], s
                    "names to low:high (or [low, high]) or {values: [...]}, e.g. {pole_length: 0.5:2.0}")
     loop = _read_loop(check, entry, f"{key}.loop", loop)
     if loop == "jax":
-        from robustdrl.fastpath import FAST_ALGOS
 
         if algo not in FAST_ALGOS:
             check.fail(f"{key}.loop", f"{algo} has no fast path; loop jax takes {', '.join(FAST_ALGOS)}")
@@ -690,8 +689,6 @@ def _read_params(check: _Checker, entry: dict[str, Any], key: str, risk: str) ->
 
 def _check_agent(check: _Checker, spec: AlgoSpec, key: str, env_id: str, env: Any) -> None:
     """What only the agent class knows: its spaces, config field values, modes it refuses."""
-    from robustdrl.agents.base import agent_class
-    from robustdrl.validation import replace_config
 
     cls = agent_class(spec.algo)
     probe = cls.__new__(cls)
@@ -706,7 +703,6 @@ def _check_agent(check: _Checker, spec: AlgoSpec, key: str, env_id: str, env: An
     except (InvalidInputError, TypeError, ValueError) as exc:
         check.fail(f"{key}.overrides", f"{exc}")
     if spec.randomize is not None:
-        from robustdrl.randomize import make_randomization
 
         try:
             make_randomization(spec.randomize, env.family, env_id)
@@ -760,7 +756,6 @@ def _read_tiers(check: _Checker, top: dict[str, Any]) -> dict[str, dict[str, Any
 
 
 def _tier_configs(check: _Checker, value: Any, key: str) -> dict[str, str]:
-    from robustdrl.agents import ALGOS
 
     configs = check.mapping(value, key, tuple(sorted(ALGOS)))
     for algo, config in configs.items():

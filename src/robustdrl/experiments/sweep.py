@@ -34,8 +34,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from robustdrl import signals
+from robustdrl import runs, signals
+from robustdrl.envs.native import is_native
 from robustdrl.errors import InvalidInputError
+from robustdrl.evaluation import RESULT_COLUMNS, with_risk_column
 from robustdrl.experiments.spec import Cell, Experiment, load_experiment
 from robustdrl.experiments.worker import (
     CELL_FILE,
@@ -44,8 +46,15 @@ from robustdrl.experiments.worker import (
     SEARCH_FILE,
     SET_FILE,
     STAGING_PREFIX,
+    WORKER_ENV,
+    configure_worker,
     is_complete,
+    run_unit,
+    run_unit_in_worker,
+    write_error,
 )
+from robustdrl.fastpath import AUTO_FAST_ALGOS
+from robustdrl.randomize import make_randomization
 from robustdrl.validation import check_int
 
 BACKENDS = ("local", "ray", "inline")
@@ -86,8 +95,6 @@ class SweepSummary:
 def uses_fast_path(cell: Cell) -> bool:
     """The cell's ``loop``: jax (the fast path) or gymnasium (the host loop) as its file says; auto
     takes the fast path for :data:`~robustdrl.fastpath.AUTO_FAST_ALGOS` on JAX-native envs."""
-    from robustdrl.envs.native import is_native
-    from robustdrl.fastpath import AUTO_FAST_ALGOS
 
     if cell.loop != "auto":
         return cell.loop == "jax"
@@ -122,7 +129,6 @@ def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[
 # ----------------------------------------------------------------------------------------------
 
 
-
 def _die_with_parent(parent: int) -> None:
     """Linux: the kernel SIGKILLs this worker when the driver dies, even by SIGKILL, so no orphan
     keeps writing into the sweep folder behind a rerun's back."""
@@ -139,7 +145,6 @@ def _die_with_parent(parent: int) -> None:
 
 
 def _init_local_worker(counter: Any, pin: bool, parent: int) -> None:
-    from robustdrl.experiments.worker import configure_worker
 
     _die_with_parent(parent)
     signals.install()  # the driver forwards SIGINT/SIGTERM: stop at the next safe point
@@ -152,7 +157,6 @@ def _init_local_worker(counter: Any, pin: bool, parent: int) -> None:
 
 
 def _unit_failure(unit: dict[str, Any], cells_dir: Path, message: str) -> list[dict[str, Any]]:
-    from robustdrl.experiments.worker import write_error
 
     statuses = []
     for cell in unit["cells"]:
@@ -169,8 +173,6 @@ def run_local(units: list[dict[str, Any]], cells_dir: Path, workers: int) -> Ite
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
-
-    from robustdrl.experiments.worker import run_unit_in_worker
 
     context = multiprocessing.get_context("spawn")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
@@ -222,7 +224,6 @@ def run_inline(units: list[dict[str, Any]], cells_dir: Path) -> Iterator[list[di
     """Every unit in this process, one after another: no worker to start, for small sweeps and
     debugging. The cells run with this process's XLA threads, not a worker's single thread, so
     their last float bits can differ from a pool's."""
-    from robustdrl.experiments.worker import run_unit
 
     for unit in units:
         yield run_unit(unit, str(cells_dir))
@@ -237,7 +238,6 @@ def run_ray(units: list[dict[str, Any]], cells_dir: Path, workers: int,
         import ray
     except ImportError:
         raise InvalidInputError("--executor ray needs Ray: pip install 'robustdrl[ray]'") from None
-    from robustdrl.experiments.worker import WORKER_ENV, run_unit
 
     started_here = not ray.is_initialized()
     if started_here:
@@ -286,9 +286,6 @@ def rebuild_results(experiment: Experiment, out: Path) -> int:
 
 def _write_results(experiment: Experiment, out: Path, randomised: bool) -> int:
     import pandas as pd
-
-    from robustdrl import runs
-    from robustdrl.evaluation import RESULT_COLUMNS, with_risk_column
 
     columns = [*RESULT_COLUMNS, *(["randomize"] if randomised else []), "cell_id"]
     frames = []
@@ -362,7 +359,6 @@ def _search_row(cell: Cell, data: dict[str, Any]) -> dict[str, Any]:
 
 def _randomize_text(cell: Cell) -> str:
     """The cell's training distribution as the tables show it ("" for fixed physics)."""
-    from robustdrl.randomize import make_randomization
 
     return make_randomization(cell.randomize, None).describe() if cell.randomize else ""
 
@@ -370,8 +366,6 @@ def _randomize_text(cell: Cell) -> str:
 def rebuild_set_results(experiment: Experiment, out: Path) -> None:
     """set_results.csv and search.csv from the complete cells that have them (none: no file)."""
     import pandas as pd
-
-    from robustdrl import runs
 
     if experiment.evaluation.set_name is None:
         return
@@ -392,7 +386,6 @@ def rebuild_set_results(experiment: Experiment, out: Path) -> None:
 
 
 def write_failures(out: Path, failures: dict[str, str]) -> None:
-    from robustdrl import runs
 
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
@@ -408,7 +401,6 @@ def write_failures(out: Path, failures: dict[str, str]) -> None:
 
 
 def _prepare_out(experiment: Experiment, out: Path) -> None:
-    from robustdrl import runs
 
     spec = json.loads(json.dumps(experiment.to_json()))
     target = out / EXPERIMENT_FILE

@@ -23,8 +23,20 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from robustdrl.checkpoint import CHECKPOINT_FILE
+from robustdrl import runs, signals
+from robustdrl.agents.base import agent_class
+from robustdrl.checkpoint import (
+    CHECKPOINT_FILE,
+    RUN_IDENTITY_KEYS,
+    CheckpointError,
+    identity_mismatch,
+    read_checkpoint,
+)
+from robustdrl.envs.params import get_uncertainty_set
+from robustdrl.evaluation import evaluate_robustness
 from robustdrl.experiments.spec import DEFAULT_CHECKPOINT_EVERY
+from robustdrl.fastpath import evaluate_many, train_many
+from robustdrl.search import worst_case_search
 
 MARKER = "complete.json"
 EVALUATION_FILE = "evaluation.csv"
@@ -63,9 +75,6 @@ def is_complete(folder: Path) -> bool:
 
 def set_outputs(agent: Any, cell: dict[str, Any]) -> dict[str, str]:
     """The optional uncertainty-set files of a cell: its set's grid and the worst-case search."""
-    from robustdrl.envs.params import get_uncertainty_set
-    from robustdrl.evaluation import evaluate_robustness
-    from robustdrl.search import worst_case_search
 
     ev = cell["evaluation"]
     if ev.get("set_name") is None:
@@ -85,7 +94,6 @@ def set_outputs(agent: Any, cell: dict[str, Any]) -> dict[str, str]:
 def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, seconds: float,
                extras: dict[str, str] | None = None, resumed_from: int = 0) -> None:
     """Stage the run folder + evaluation rows (+ set files) + marker, then rename the folder into place."""
-    from robustdrl import runs
 
     with runs.staged_folder(cells_dir / cell["cell_id"], prefix=f"{STAGING_PREFIX}{cell['cell_id']}-") as staging:
         agent.save(staging)
@@ -100,7 +108,6 @@ def write_cell(cells_dir: Path, cell: dict[str, Any], agent: Any, table: Any, se
 
 
 def write_error(cells_dir: Path, cell_id: str, text: str) -> None:
-    from robustdrl import runs
 
     folder = cells_dir / cell_id
     if folder.exists() and is_complete(folder):
@@ -116,8 +123,6 @@ def partial_folder(cells_dir: Path, cell_id: str) -> Path:
 def _cell_agent(cell: dict[str, Any], checkpoint: Path):
     """The cell's agent: resumed from its checkpoint if one exists (checked to be this cell's run),
     otherwise fresh. A corrupted checkpoint raises: the cell fails, it is not restarted from zero."""
-    from robustdrl.agents.base import agent_class
-    from robustdrl.checkpoint import RUN_IDENTITY_KEYS, CheckpointError, identity_mismatch, read_checkpoint
 
     cls = agent_class(cell["algo"])
     agent = cls(cell["env"], alpha=cell["alpha"], penalize=cell["penalize"], seed=cell["seed"],
@@ -135,7 +140,6 @@ def _cell_agent(cell: dict[str, Any], checkpoint: Path):
 
 
 def _host_cell(cell: dict[str, Any], cells_dir: Path, checkpoint_every: int | None):
-    from robustdrl.evaluation import evaluate_robustness
 
     partial = partial_folder(cells_dir, cell["cell_id"])
     agent = _cell_agent(cell, partial / CHECKPOINT_FILE)
@@ -161,7 +165,6 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
     started = time.perf_counter()
     try:
         if unit["kind"] == "fast":
-            from robustdrl.fastpath import evaluate_many, train_many
 
             first = cells[0]
             partial = partial_folder(cells_path, first["cell_id"])
@@ -208,7 +211,6 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
 def run_unit_in_worker(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
     """:func:`run_unit` in a pool's worker process: stopped by a signal (the cell's checkpoint
     written first on SIGTERM), the process exits with 130 / 143 rather than take the next unit."""
-    from robustdrl import signals
 
     try:
         return run_unit(unit, cells_dir)

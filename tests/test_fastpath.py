@@ -197,13 +197,13 @@ ADVERSARIAL_TINY = dict(actor_hidden=[16], critic_hidden=[16], batch_size=16, le
 
 
 def test_m2td3_fast_path_chooses_each_episodes_physics_in_the_set():
-    result = train_many("m2td3", "Pendulum-v1", "m2td3-sb3", seeds=[0, 1], total_timesteps=1000, **ADVERSARIAL_TINY)
-    omega = np.asarray(result.states.omega)  # the physics of each agent's episode in progress (the sixth)
+    result = train_many("m2td3", "Pendulum-v1", "m2td3-sb3", seeds=[0, 1], total_timesteps=600, **ADVERSARIAL_TINY)
+    omega = np.asarray(result.states.omega)  # the physics of each agent's episode in progress (the fourth)
     assert omega.shape == (2, 2) and np.all((omega >= 0.5) & (omega <= 2.0))
     assert not np.allclose(omega[0], omega[1])
     prob = np.asarray(result.states.omega_prob)
     np.testing.assert_allclose(prob.sum(axis=1), 1.0, rtol=1e-5)
-    assert int(np.asarray(result.states.n_updates)[0]) == 800
+    assert int(np.asarray(result.states.n_updates)[0]) == 400
     agent = result.to_agent(0)
     assert agent.algo == "m2td3" and agent.config.uncertainty == "pendulum-2d"
 

@@ -91,7 +91,7 @@ def test_fast_path_trains_at_the_drawn_physics():
 
 
 def test_ppo_fast_path_draws_per_env():
-    result = train_many("ppo", "CartPole-v1", "ppo-cartpole", total_timesteps=512,
+    result = train_many("ppo", "CartPole-v1", "ppo-cartpole", total_timesteps=256, n_envs=2, n_steps=64, batch_size=64, hidden=(16,),
                         randomize={"pole_length": {"values": [0.5, 2.0]}})
     assert result.curve_returns.shape == (1, 2) and result.randomize
 

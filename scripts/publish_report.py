@@ -67,7 +67,7 @@ def _cell(row: pd.Series, column: str) -> str:
     return f"{row[f'{column}_iqm']:.1f}{ci}"
 
 
-ALGO_NAMES = {"qrdqn": "QR-DQN", "tqc": "TQC", "sac": "SAC", "ppo": "PPO"}
+ALGO_NAMES = {"qrdqn": "QR-DQN", "tqc": "TQC", "sac": "SAC", "ppo": "PPO", "td3": "TD3", "m2td3": "M2TD3", "rarl": "RARL"}
 
 
 def agent_name(row: pd.Series) -> str:

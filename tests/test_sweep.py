@@ -215,6 +215,11 @@ def test_derived_tables_are_rebuilt_from_the_cells(reference, tmp_path):
     assert len(read_sweep_results(kept)) == len(read_table(reference))  # the report rebuilds what is missing
     assert (kept / "results.csv").read_bytes() == (reference / "results.csv").read_bytes()
     pd.testing.assert_frame_equal(pd.read_parquet(kept / "results.parquet"), pd.read_parquet(reference / "results.parquet"))
+    # A table older than a finished cell (written before the cell finished) is rebuilt too.
+    stale = read_table(reference).iloc[:2]
+    (kept / "results.csv").write_text(stale.to_csv(index=False))
+    os.utime(kept / "results.csv", (1, 1))
+    assert len(read_sweep_results(kept)) == len(read_table(reference))
     (kept / "experiment.json").write_text("{")
     (kept / "results.csv").unlink()
     with pytest.raises(InvalidInputError, match=r"cannot rebuild its tables from experiment.json .*JSONDecodeError"):

@@ -142,16 +142,18 @@ def summary_table(seeds: pd.DataFrame) -> pd.DataFrame:
 
 
 def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
-    """``results.csv`` checked for the columns the report needs; penalize filled as text. A sweep
-    folder without it (only ``experiment.json`` and its cells) has it rebuilt from the cells first."""
+    """``results.csv`` checked for the columns the report needs; penalize filled as text. In a sweep
+    folder (``experiment.json`` and its cells) it is rebuilt from the cells first when it is
+    missing or older than a finished cell."""
 
     folder = Path(results_dir)
     if not folder.is_dir():
         raise InvalidInputError(f"results folder {folder} does not exist" if not folder.exists()
                                 else f"results folder {folder} is not a folder")
     path = folder / "results.csv"
-    if not path.exists() and (folder / "experiment.json").is_file():
-        # A sweep folder kept without its derived tables (as the repository keeps the studies).
+    if (folder / "experiment.json").is_file() and _tables_behind_cells(folder, path):
+        # A sweep folder kept without its derived tables (as the repository keeps the studies), or
+        # with a cell finished since they were written.
         rebuild_tables(folder)
     if not path.exists():
         raise InvalidInputError(f"results folder {folder} has no results.csv (run `robustdrl sweep` first)")
@@ -172,6 +174,14 @@ def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
     randomised = table["randomize"] != ""
     table.loc[randomised, "algo"] = table.loc[randomised, "algo"] + " + DR " + table.loc[randomised, "randomize"]
     return table.drop(columns=["source"])
+
+
+def _tables_behind_cells(folder: Path, table: Path) -> bool:
+    """Whether ``table`` is missing or older than a complete cell's marker."""
+    if not table.exists():
+        return True
+    written = table.stat().st_mtime
+    return any(marker.stat().st_mtime > written for marker in folder.glob("cells/*/complete.json"))
 
 
 def _cell_keys(table: pd.DataFrame, cells_dir: Path) -> dict[str, dict[str, Any]]:

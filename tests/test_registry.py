@@ -42,6 +42,7 @@ def test_an_algorithm_from_outside_the_package_joins_by_registering(monkeypatch)
     assert registry.agent_class("my-td3") is MyTD3 and "my-td3" in registry.ALGOS
 
 
+@pytest.mark.slow  # a child interpreter: the second tier
 def test_pretrained_loads_without_importing_the_shell_first():
     # A fresh interpreter that imports only an agent module: the pretrained: loader and the
     # episode runner are found all the same (nothing had to register itself by being imported).

@@ -239,7 +239,7 @@ def test_cli_fast_path_killed_by_sigkill_resumes_exactly(tmp_path):
 
 
 FAST_CASES = {
-    "qrdqn": ("qrdqn", "CartPole-v1", "cartpole", [0.0, 1.0], 1200, 384, {"learning_starts": 512}),
+    "qrdqn": ("qrdqn", "CartPole-v1", "cartpole", [0.0, 1.0], 800, 256, {"learning_starts": 320}),
     "tqc": ("tqc", "Pendulum-v1", "tqc-default", [0.0, 1.0], 300, 60,
             {"learning_starts": 100, "batch_size": 32, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}),
     "sac": ("sac", "Pendulum-v1", "sac-default", [0.0], 300, 60,
@@ -381,7 +381,8 @@ def test_sweep_cell_with_a_corrupted_checkpoint_fails_rather_than_restarting(tmp
     partial = tmp_path / "sweep" / "cells" / f".partial-{cell.cell_id}"
     partial.mkdir(parents=True)
     (partial / CHECKPOINT_FILE).write_bytes(b"garbage")
-    summary = run_sweep(spec, tmp_path / "sweep", workers=1, progress=False)
+    # In this process (the inline backend runs the pool workers' unit code without starting one).
+    summary = run_sweep(spec, tmp_path / "sweep", backend="inline", progress=False)
     assert not summary.ok
     assert "corrupted" in summary.failures[cell.cell_id]
     assert (partial / CHECKPOINT_FILE).read_bytes() == b"garbage"

@@ -165,8 +165,9 @@ def markdown(summary: pd.DataFrame, grids: pd.DataFrame, reference: str) -> str:
         if normalized:
             cells += [f"{row['worst_normalized']:.2f}", f"{row['average_normalized']:.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
+    scores = f"; normalised as (v − v_TD3) / |v_{reference} − v_TD3| on the IQMs" if normalized else ""
     note = (f"IQM over seeds [95% bootstrap CI over seeds]; {FIELD_POINTS} points per dimension, {episodes} "
-            f"episodes per point; normalised as (v − v_TD3) / |v_{reference} − v_TD3| on the IQMs.")
+            f"episodes per point{scores}.")
     return "\n".join([*lines, "", note, ""])
 
 

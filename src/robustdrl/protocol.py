@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from robustdrl import load
+from robustdrl.agents.base import Agent
 from robustdrl.envs.params import UncertaintySet, get_uncertainty_set
 from robustdrl.errors import InvalidInputError
 from robustdrl.evaluation import coordinate_columns, evaluate_robustness
@@ -46,9 +46,8 @@ def protocol_grid(uncertainty_set: UncertaintySet | str, points: int = FIELD_POI
 
 def _evaluate_share(policy: str, env_id: str, axes: dict[str, list[float]], episodes: int, seed: int,
                     backend: str) -> pd.DataFrame:
-    from robustdrl import load  # the worker process loads the policy itself
-
-    return evaluate_robustness(load(policy), env_id, axes, episodes=episodes, seed=seed, backend=backend)
+    # The worker process loads the policy itself.
+    return evaluate_robustness(Agent.load(policy), env_id, axes, episodes=episodes, seed=seed, backend=backend)
 
 
 def evaluate_on_set(policy: Any, set_name: str, points: int = FIELD_POINTS, episodes: int = FIELD_EPISODES,
@@ -61,7 +60,7 @@ def evaluate_on_set(policy: Any, set_name: str, points: int = FIELD_POINTS, epis
     table, are the same as with one.
     """
 
-    agent = load(policy) if isinstance(policy, str | os.PathLike) else policy
+    agent = Agent.load(policy) if isinstance(policy, str | os.PathLike) else policy
     env_id = getattr(agent, "env_id", None)
     if env_id is None:
         raise InvalidInputError("evaluate_on_set needs a policy that records its env id (a run folder, a pretrained model)")

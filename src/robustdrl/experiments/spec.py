@@ -499,9 +499,12 @@ def _check_envs(check: _Checker, envs: list[str], algos: list[AlgoSpec], evaluat
 
 
 def _check_loop(check: _Checker, spec: AlgoSpec, key: str, env_id: str) -> None:
-    """The fast path runs only on JAX-native envs."""
-
-    if spec.loop == "jax" and not is_native(env_id):
+    """``loop: jax`` needs an algorithm with a fast path and a JAX-native env."""
+    if spec.loop != "jax":
+        return
+    if spec.algo not in FAST_ALGOS:
+        check.fail(f"{key}.loop", f"{spec.algo} has no fast path; loop jax takes {', '.join(FAST_ALGOS)}")
+    if not is_native(env_id):
         check.fail(f"{key}.loop", f"loop jax needs a JAX-native env; {env_id} is not one (use auto or gymnasium)")
 
 
@@ -651,10 +654,6 @@ def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], s
         check.fail(f"{key}.randomize", "must be a named uncertainty set (e.g. hopper-2d) or a mapping of parameter "
                    "names to low:high (or [low, high]) or {values: [...]}, e.g. {pole_length: 0.5:2.0}")
     loop = _read_loop(check, entry, f"{key}.loop", loop)
-    if loop == "jax":
-
-        if algo not in FAST_ALGOS:
-            check.fail(f"{key}.loop", f"{algo} has no fast path; loop jax takes {', '.join(FAST_ALGOS)}")
     return AlgoSpec(algo, config, label, alphas, penalize, entry_steps, entry_seeds, dict(overrides), uses_risk, risk,
                     randomize, loop)
 

@@ -28,7 +28,6 @@ import signal
 import sys
 import time
 import traceback
-import types
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -279,17 +278,36 @@ def read_cell_rows(folder: Path):
 
 
 def rebuild_results(experiment: Experiment, out: Path) -> int:
-    """Write results.csv and results.parquet from the complete cell folders; returns the row count."""
+    """Write results.csv and results.parquet (and set_results.csv, search.csv) from the complete
+    cell folders; returns the row count."""
+    cells = experiment.cells()
     # Sweeps with domain-randomised cells add the training distribution ("" for fixed physics).
-    return _write_results(experiment, out, randomised=any(c.randomize for c in experiment.cells()))
+    return _write_tables(cells, experiment.evaluation.set_name, out, randomised=any(c.randomize for c in cells))
 
 
-def _write_results(experiment: Experiment, out: Path, randomised: bool) -> int:
+def rebuild_tables(out: str | Path) -> int:
+    """results.csv, results.parquet and set_results.csv (derived copies of the cells' rows, which a
+    repository need not keep) rebuilt from a sweep folder's experiment.json and complete cells."""
+    out = Path(out)
+    try:
+        spec = json.loads((out / EXPERIMENT_FILE).read_text(encoding="utf-8"))
+        cells = [Cell.from_json(json.loads((out / "cells" / cell_id / CELL_FILE).read_text(encoding="utf-8")))
+                 for cell_id in spec["cells"] if is_complete(out / "cells" / cell_id)]
+        set_name = spec["evaluation"].get("set_name")
+        # From the entries, as rebuild_results decides it from every cell, finished or not.
+        randomised = any("randomize" in entry for entry in spec["algos"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise InvalidInputError(f"sweep folder {out}: cannot rebuild its tables from experiment.json and the cells "
+                                f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+    return _write_tables(cells, set_name, out, randomised)
+
+
+def _write_tables(cells: list[Cell], set_name: str | None, out: Path, randomised: bool) -> int:
     import pandas as pd
 
     columns = [*RESULT_COLUMNS, *(["randomize"] if randomised else []), "cell_id"]
     frames = []
-    for cell in experiment.cells():
+    for cell in cells:
         folder = out / "cells" / cell.cell_id
         if is_complete(folder):
             table = with_risk_column(read_cell_rows(folder))
@@ -304,43 +322,8 @@ def _write_results(experiment: Experiment, out: Path, randomised: bool) -> int:
     buffer = io.BytesIO()
     table.to_parquet(buffer, index=False)
     runs.atomic_write_bytes(out / RESULTS_PARQUET, buffer.getvalue())
-    rebuild_set_results(experiment, out)
+    rebuild_set_results(cells, set_name, out)
     return len(table)
-
-
-@dataclass(frozen=True)
-class _StoredCells:
-    """What rebuild_results reads of an experiment, from a sweep folder's experiment.json and the
-    cell.json of its complete cells."""
-
-    complete: tuple[Cell, ...]
-    set_name: str | None
-
-    def cells(self) -> list[Cell]:
-        return list(self.complete)
-
-    @property
-    def evaluation(self) -> Any:
-        return types.SimpleNamespace(set_name=self.set_name)
-
-
-def rebuild_tables(out: str | Path) -> int:
-    """results.csv, results.parquet and set_results.csv (derived copies of the cells' rows, which a
-    repository need not keep) rebuilt from a sweep folder's experiment.json and complete cells."""
-    out = Path(out)
-    try:
-        spec = json.loads((out / EXPERIMENT_FILE).read_text(encoding="utf-8"))
-        cells = tuple(Cell.from_json(json.loads((out / "cells" / cell_id / CELL_FILE).read_text(encoding="utf-8")))
-                      for cell_id in spec["cells"] if is_complete(out / "cells" / cell_id))
-        set_name = spec["evaluation"].get("set_name")
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise InvalidInputError(f"sweep folder {out}: cannot rebuild its tables from experiment.json and the cells "
-                                f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
-    stored = _StoredCells(cells, set_name)
-    # Whether the experiment randomises any entry, known from the entries (not only the complete cells).
-    if any("randomize" in entry for entry in spec.get("algos", [])) and not any(c.randomize for c in cells):
-        return _write_results(stored, out, randomised=True)
-    return rebuild_results(stored, out)
 
 
 def _search_row(cell: Cell, data: dict[str, Any]) -> dict[str, Any]:
@@ -363,14 +346,14 @@ def _randomize_text(cell: Cell) -> str:
     return make_randomization(cell.randomize, None).describe() if cell.randomize else ""
 
 
-def rebuild_set_results(experiment: Experiment, out: Path) -> None:
+def rebuild_set_results(cells: list[Cell], set_name: str | None, out: Path) -> None:
     """set_results.csv and search.csv from the complete cells that have them (none: no file)."""
     import pandas as pd
 
-    if experiment.evaluation.set_name is None:
+    if set_name is None:
         return
     frames, searches = [], []
-    for cell in experiment.cells():
+    for cell in cells:
         folder = out / "cells" / cell.cell_id
         if not is_complete(folder):
             continue

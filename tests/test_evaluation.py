@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pandas as pd
@@ -12,11 +13,15 @@ from scipy import stats
 
 from robustdrl.agents.qrdqn import QRDQN
 from robustdrl.cli import run
+from robustdrl.envs import make_env
 from robustdrl.errors import InvalidInputError
 from robustdrl.evaluation import (
     RESULT_COLUMNS,
+    _malloc_trim,
+    as_batch_policy,
     evaluate_robustness,
     parse_values,
+    run_episodes,
     summarize,
     summarize_curves,
 )
@@ -140,6 +145,28 @@ def test_mujoco_grid_runs():
     table = evaluate_robustness(lambda obs: np.zeros(3), "Hopper-v5", "mass_scale", [1.0, 2.0], episodes=2)
     assert len(table) == 4 and (table["length"] > 0).all()
     assert table.loc[table["value"] == 1.0, "return"].tolist() != table.loc[table["value"] == 2.0, "return"].tolist()
+
+
+
+def _resident_mib() -> float:
+    with open("/proc/self/statm") as handle:
+        return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+@pytest.mark.skipif(_malloc_trim() is None, reason="needs glibc's malloc_trim")
+def test_closed_mujoco_envs_give_their_memory_back():
+    # Without the heap trim, each batch of 80 closed Hopper envs left about 40 MiB in the process.
+    policy, _ = as_batch_policy(lambda obs: np.ones(3, np.float32))
+
+    def batch() -> None:
+        fns = [lambda i=i: make_env("Hopper-v5", friction_scale=1.0 + 0.01 * i) for i in range(80)]
+        run_episodes(policy, fns, list(range(80)))
+
+    batch()
+    before = _resident_mib()
+    for _ in range(3):
+        batch()
+    assert _resident_mib() - before < 20
 
 
 # ----------------------------------------------------------------------------------------------

@@ -19,8 +19,12 @@ states, and the same call gives the same table.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
 import math
 import numbers
+import sys
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -116,6 +120,30 @@ def run_episodes(policy: BatchPolicy, env_fns: list[Callable[[], gym.Env]], seed
     finally:
         for env in envs:
             env.close()
+        del envs
+        release_freed_heap()
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc (musl has no malloc_trim)
+        return None
+
+
+def release_freed_heap() -> None:
+    """Hand the memory of closed envs back to the system (glibc's ``malloc_trim``; elsewhere nothing).
+
+    MuJoCo envs allocate their model and data in many aligned blocks; once closed, glibc keeps the
+    freed blocks fragmented in its heap, so a process evaluating grid after grid (thousands of
+    HalfCheetah envs each) grew by about 1 GB per grid without this.
+    """
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 def _check_fits(policy: Any, env: gym.Env, env_id: str) -> None:

@@ -108,6 +108,12 @@ def test_projection_schedules_cells_on_workers(tmp_path):
     assert one.duration_s == pytest.approx(9 * 50.0)  # 9 QR-DQN cells of 50 s; PPO unmeasured
     assert two.duration_s == pytest.approx(5 * 50.0)  # 9 cells on 2 workers: the busier runs 5
     assert len(one.unknown) == 3 and "3 cells with no measured cost" in one.describe()
+    # Workers beyond the cores share them: 3 workers on 2 cores run each cell 1.5x slower.
+    shared = project(cells, 3, costs, cores=2)
+    assert shared.duration_s == pytest.approx(3 * 50.0 * 1.5)  # 9 cells on 3 workers: 3 each
+    assert "on 3 workers sharing 2 cores" in shared.describe()
+    assert project(cells, 2, costs, cores=2).duration_s == two.duration_s
+    assert "sharing" not in project(cells, 2, costs, cores=2).describe()
     assert format_duration(30) == "30 s" and format_duration(3000) == "50 min" and format_duration(36000) == "10.0 h"
 
 

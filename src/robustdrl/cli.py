@@ -672,7 +672,7 @@ def _print_projection(spec: Any, folder: Path, workers: int | None, only: Sequen
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     typer.echo(f"{spec.name}{f' --tier {spec.tier}' if spec.tier else ''}: "
-               f"{project(pending_cells(spec, folder, only), workers or min(2, cores)).describe()}", err=True)
+               f"{project(pending_cells(spec, folder, only), workers or min(2, cores), cores=cores).describe()}", err=True)
 
 
 def run(argv: list[str] | None = None) -> int:

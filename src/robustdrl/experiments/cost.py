@@ -27,6 +27,7 @@ class Projection:
     duration_s: float  # projected wall time
     cells: int
     workers: int
+    cores: int | None  # the cores the workers share (None: one core per worker)
     unknown: tuple[str, ...]  # cell ids with no measured cost (left out of ``seconds``)
     machine: str
 
@@ -37,6 +38,8 @@ class Projection:
             return (f"{self.cells} cells to run; no projected wall time: their per-step costs have not been "
                     f"measured (bench them, or add finished cells' costs to {COSTS_FILE})")
         text = f"projected wall time {format_duration(self.duration_s)} for {self.cells} cells on {self.workers} workers"
+        if self.cores is not None and self.workers > self.cores:
+            text += f" sharing {self.cores} cores"
         if self.unknown:
             text += f" (plus {len(self.unknown)} cells with no measured cost)"
         return text + f"; per-step costs measured on {self.machine}, other CPUs differ"
@@ -68,10 +71,15 @@ def cell_seconds(cell: Cell, costs: dict[str, Any]) -> float | None:
     return cell.steps * entry["train_step_s"] + episodes * entry["episode_steps"] * entry["eval_step_s"]
 
 
-def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None) -> Projection:
+def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None, cores: int | None = None) -> Projection:
     """List-schedule the cells, in the order given, on ``workers`` workers (each takes the next cell
-    when it is free, as the process pool does) and return when the last one ends."""
+    when it is free, as the process pool does) and return when the last one ends.
+
+    With more workers than ``cores``, each worker gets cores/workers of a core while all are busy,
+    so every cell takes workers/cores times its measured time (the per-step costs are of one worker
+    per core)."""
     costs = costs if costs is not None else load_costs()
+    slowdown = max(1.0, workers / cores) if cores else 1.0
     free_at = [0.0] * max(workers, 1)
     unknown = []
     for cell in cells:
@@ -79,8 +87,8 @@ def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None
         if seconds is None:
             unknown.append(cell.cell_id)
             continue
-        heapq.heappush(free_at, heapq.heappop(free_at) + seconds)
-    return Projection(max(free_at), len(cells), workers, tuple(unknown), costs.get("machine", "an unnamed CPU"))
+        heapq.heappush(free_at, heapq.heappop(free_at) + seconds * slowdown)
+    return Projection(max(free_at), len(cells), workers, cores, tuple(unknown), costs.get("machine", "an unnamed CPU"))
 
 
 __all__ = ["Projection", "cell_seconds", "format_duration", "load_costs", "project"]

@@ -204,7 +204,9 @@ def search_missing(set_name: str, budget: int, seeds: list[int], only: list[str]
         result = worst_case_search(policy, set_name, budget=budget, episodes_per_candidate=SEARCH_EPISODES,
                                    fresh_episodes=SEARCH_FRESH)
         seconds = time.perf_counter() - began
-        data = {"agent": label, "seed": seed, "source": recorded(policy), "seconds": round(seconds, 1), **result.to_dict()}
+        # The result's own "seed" is the search's episode seed; the training seed is kept apart.
+        data = {"agent": label, "source": recorded(policy), "seconds": round(seconds, 1), **result.to_dict(),
+                "training_seed": seed}
         atomic_write_text(target, json.dumps(data, indent=1) + "\n")
         print(f"{label} s{seed}: worst found {result.fresh_mean:.1f} at {_where(result.params)} "
               f"(grid {result.grid_fresh_mean:.1f}) in {seconds:.0f} s; from {policy}", flush=True)
@@ -223,7 +225,7 @@ def _search_rows(found: list[dict]) -> pd.DataFrame:
     rows = []
     for d in found:
         by_grid = d["grid_fresh_mean"] < d["fresh_mean"]
-        rows.append({"agent": d["agent"], "seed": d["seed"], "search": d["fresh_mean"], "grid": d["grid_fresh_mean"],
+        rows.append({"agent": d["agent"], "seed": d["training_seed"], "search": d["fresh_mean"], "grid": d["grid_fresh_mean"],
                      "lower": d["grid_fresh_mean"] if by_grid else d["fresh_mean"],
                      "lower_from": "grid" if by_grid else "search",
                      "search_ci_low": d["fresh_ci"][0], "search_ci_high": d["fresh_ci"][1],
@@ -233,19 +235,28 @@ def _search_rows(found: list[dict]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _training_seed(path: Path) -> int:
+    """The training seed of a search file, from its name (``<agent>-s<seed>.json``): the file's own
+    ``seed`` is the search's episode seed."""
+    match = re.search(r"-s(\d+)$", path.stem)
+    if match is None:
+        raise SystemExit(f"{path}: a search file is named <agent>-s<seed>.json")
+    return int(match.group(1))
+
+
 def search_table(set_name: str) -> str:
     """The worst case per agent over its seeds' searches (IQM over seeds [95% CI]): per seed the
     lower of the search's and the same-budget grid's worst points, both re-scored on fresh episodes."""
     files = sorted((OUT / set_name / "search").glob("*.json"))
     if not files:
         raise SystemExit(f"no searches under {OUT / set_name / 'search'} yet")
-    found = [json.loads(f.read_text()) for f in files]
+    found = [{**json.loads(f.read_text()), "training_seed": _training_seed(f)} for f in files]
     settings = {tuple(d[k] for k in SEARCH_SETTINGS) for d in found}
     if len(settings) > 1:  # pooling searches of different budgets would mix estimates of different quality
         raise SystemExit(f"the searches under {OUT / set_name / 'search'} differ in {', '.join(SEARCH_SETTINGS)}: "
                          f"{sorted(settings)}; remove the files of the settings not wanted")
     order = {label: i for i, (label, *_) in enumerate(AGENTS[UNCERTAINTY_SETS[set_name].env])}
-    found.sort(key=lambda d: (order.get(d["agent"], len(order)), d["seed"]))
+    found.sort(key=lambda d: (order.get(d["agent"], len(order)), d["training_seed"]))
     scores = _search_rows(found)
     summary = seed_summary(scores, columns=("lower", "search", "grid"))
     DOCS.mkdir(parents=True, exist_ok=True)
@@ -254,7 +265,7 @@ def search_table(set_name: str) -> str:
     lines = ["| agent | seeds | worst case | found by the search | on the grid | the worst case's physics, per seed |",
              "| --- | ---: | --- | --- | --- | --- |"]
     for _, row in summary.iterrows():
-        where = "; ".join(f"s{d['seed']} ({'grid' if d['grid_fresh_mean'] < d['fresh_mean'] else 'search'}): "
+        where = "; ".join(f"s{d['training_seed']} ({'grid' if d['grid_fresh_mean'] < d['fresh_mean'] else 'search'}): "
                           + _where(d["grid_params"] if d["grid_fresh_mean"] < d["fresh_mean"] else d["params"])
                           for d in found if d["agent"] == row["agent"])
         lines.append(f"| {row['agent']} | {int(row['seeds'])} | {_ci(row, 'lower')} | {_ci(row, 'search')} "

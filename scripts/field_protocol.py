@@ -204,9 +204,8 @@ def search_missing(set_name: str, budget: int, seeds: list[int], only: list[str]
         result = worst_case_search(policy, set_name, budget=budget, episodes_per_candidate=SEARCH_EPISODES,
                                    fresh_episodes=SEARCH_FRESH)
         seconds = time.perf_counter() - began
-        # The result's own "seed" is the search's episode seed; the training seed is kept apart.
-        data = {"agent": label, "source": recorded(policy), "seconds": round(seconds, 1), **result.to_dict(),
-                "training_seed": seed}
+        # The training seed is the file name's (see _training_seed); the result's "seed" is the episode seed.
+        data = {"agent": label, "source": recorded(policy), "seconds": round(seconds, 1), **result.to_dict()}
         atomic_write_text(target, json.dumps(data, indent=1) + "\n")
         print(f"{label} s{seed}: worst found {result.fresh_mean:.1f} at {_where(result.params)} "
               f"(grid {result.grid_fresh_mean:.1f}) in {seconds:.0f} s; from {policy}", flush=True)

@@ -199,3 +199,11 @@ def test_a_verdict_that_picks_among_alphas_says_the_pick_is_in_sample():
             for a, w in ((0.0, 100.0), (1.0, 150.0), (3.0, 180.0))]
     (line,) = verdicts(pd.DataFrame(rows), set())
     assert "best α = 3 (both; picked among 2 on the same seeds" in line and "optimistic" in line
+
+
+def test_quick_and_named_tiers_say_how_they_depart_from_the_paper():
+    from robustdrl.report import _tier_description
+
+    assert "2 of 5 seeds" in _tier_description({"name": "cartpole", "quick": True})
+    assert "150k steps" in _tier_description({"name": "hopper", "quick": False, "tier": "cpu"})
+    assert _tier_description({"name": "cartpole", "quick": False}) == ""  # the full study departs from nothing

@@ -112,6 +112,24 @@ def test_loop_key_sends_cells_to_the_fast_path_or_the_host_loop(tmp_path):
     assert {u["kind"] for u in build_units(load_experiment("pendulum").cells())} == {"fast"}
 
 
+def test_batch_entry_trains_an_entry_in_one_program_and_writes_every_cell(tmp_path):
+    path = tmp_path / "batched.yaml"
+    path.write_text(TINY.replace("    penalize: [both]\n", "    penalize: [both]\n    batch: entry\n"))
+    experiment = load_experiment(path)
+    # Both alphas' seeds in one vmapped unit; PPO (host loop) alone, as before.
+    assert [(u["kind"], len(u["cells"])) for u in build_units(experiment.cells())] == [("fast", 4), ("host", 1)]
+    assert [a.get("batch") for a in experiment.to_json()["algos"]] == ["entry", None]  # the default is not written
+    assert all("batch" not in a for a in load_experiment(REPO / "experiments" / "cartpole.yaml").to_json()["algos"])
+    summary = run_sweep(path, tmp_path / "out", backend="inline", progress=False, only=["*qrdqn*"])
+    assert summary.ok and summary.completed == 4
+    from robustdrl import load
+
+    for cell in experiment.cells()[:4]:
+        agent = load(tmp_path / "out" / "cells" / cell.cell_id)
+        assert (agent.alpha, agent.seed, agent.penalize) == (cell.alpha, cell.seed, "both")
+    assert not [p for p in (tmp_path / "out" / "cells").iterdir() if p.name.startswith(".partial")]
+
+
 def test_the_repo_experiment_files_are_the_packaged_ones():
     names = shipped_experiments()
     assert names == ["acrobot", "acrobot_measures", "cartpole", "cartpole_measures", "halfcheetah", "hopper", "pendulum",
@@ -133,6 +151,10 @@ def test_shipped_cartpole_full_and_quick():
         ("ppo", 0.0, "none"), ("qrdqn", 0.0, "both"), ("qrdqn", 1.0, "both"), ("qrdqn", 3.0, "both")]
     assert {c.seed for c in quick.cells()} == {0, 1} and {c.steps for c in quick.cells()} == {30_000}
     assert len(quick.evaluation.values) == 8 and quick.evaluation.episodes == 10
+    # Two programs in all, one per worker: PPO's two seeds, and QR-DQN's six cells on 64 x 64 layers.
+    assert [(u["kind"], len(u["cells"])) for u in build_units(quick.cells())] == [("fast", 2), ("fast", 6)]
+    assert {c.config for c in quick.cells() if c.algo == "qrdqn"} == {"cartpole-small"}
+    assert "2 of 5 seeds" in quick.tier_description
 
 
 BAD_FILES = {
@@ -161,6 +183,10 @@ BAD_FILES = {
     "fast path on a host-only env": ("", "algos[0].loop: loop jax needs a JAX-native env; Hopper-v5 is not one",
                                      {"algo": "tqc", "config": "tqc-default", "loop": "jax"},
                                      {"envs": "[Hopper-v5]", "evaluation": "{param: mass_scale, values: [1.0]}"}),
+    "unknown batch": ("", "batch: must be one of seeds, entry; got 'all'", None, {"batch": "all"}),
+    "unknown entry batch": ("", "algos[0].batch: must be one of seeds, entry; got 'alpha'", {"batch": "alpha"}),
+    "batch entry on the host loop": ("", "algos[0].batch: batch entry needs the fast path, and qrdqn on CartPole-v1 "
+                                     "with loop gymnasium takes the host loop", {"batch": "entry", "loop": "gymnasium"}),
 }
 
 

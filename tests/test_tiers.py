@@ -106,15 +106,39 @@ def test_projection_schedules_cells_on_workers(tmp_path):
     assert [c.seed for c in cells] == sorted(c.seed for c in cells)  # seed-major, as the sweep runs them
     one, two = project(cells, 1, costs), project(cells, 2, costs)
     assert one.duration_s == pytest.approx(9 * 50.0)  # 9 QR-DQN cells of 50 s; PPO unmeasured
-    assert two.duration_s == pytest.approx(5 * 50.0)  # 9 cells on 2 workers: the busier runs 5
+    # The 9 cells are 3 vmapped units of 3 seeds (150 s each), and a unit runs on one worker.
+    assert two.duration_s == pytest.approx(2 * 150.0)
     assert len(one.unknown) == 3 and "3 cells with no measured cost" in one.describe()
-    # Workers beyond the cores share them: 3 workers on 2 cores run each cell 1.5x slower.
+    # Workers beyond the cores share them: 3 workers on 2 cores run each unit 1.5x slower.
     shared = project(cells, 3, costs, cores=2)
-    assert shared.duration_s == pytest.approx(3 * 50.0 * 1.5)  # 9 cells on 3 workers: 3 each
+    assert shared.duration_s == pytest.approx(150.0 * 1.5)  # 3 units on 3 workers
     assert "on 3 workers sharing 2 cores" in shared.describe()
     assert project(cells, 2, costs, cores=2).duration_s == two.duration_s
     assert "sharing" not in project(cells, 2, costs, cores=2).describe()
     assert format_duration(30) == "30 s" and format_duration(3000) == "50 min" and format_duration(36000) == "10.0 h"
+
+
+def test_a_tier_moves_every_entry_to_a_loop_and_batch(tmp_path):
+    path = write(tmp_path, BASE + "tiers: {small: {loop: jax, batch: entry, steps: 1000}}\n")
+    full, small = load_experiment(path), load_experiment(path, tier="small")
+    assert {(c.loop, c.batch) for c in full.cells()} == {("auto", "seeds")}
+    assert {(c.loop, c.batch) for c in small.cells()} == {("jax", "entry")}
+    # A non-default loop or batch changes a cell's cost, so it is part of the cost's key.
+    costs = {"machine": "test", "costs": {"CartPole/qrdqn/cartpole:jax:entry":
+                                          {"train_step_s": 1e-3, "eval_step_s": 0.0, "episode_steps": 500}}}
+    projection = project(small.cells(), 2, costs)
+    assert projection.duration_s == pytest.approx(9 * 1.0) and len(projection.unknown) == 3  # one unit of 9 cells
+    assert project(full.cells(), 2, costs).unknown == tuple(c.cell_id for c in full.cells())
+
+
+@pytest.mark.parametrize("section, message", [
+    ("{loop: fast}", "tiers.small.loop: must be one of auto, jax, gymnasium"),
+    ("{batch: all}", "tiers.small.batch: must be one of seeds, entry; got 'all'"),
+    ("{batch: entry}", "tiers.small (ppo).batch: batch entry needs the fast path"),
+])
+def test_bad_tier_loops_and_batches_are_refused(tmp_path, section, message):
+    with pytest.raises(InvalidInputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        load_experiment(write(tmp_path, BASE + f"tiers: {{small: {section}}}\n"), tier="small")
 
 
 def test_shipped_costs_cover_the_hopper_tier():
@@ -122,3 +146,5 @@ def test_shipped_costs_cover_the_hopper_tier():
     projection = project([c for c in experiment.cells() if c.algo == "tqc"], 2)
     assert not projection.unknown and projection.duration_s > 0
     assert json.loads(json.dumps(projection.describe()))  # a plain sentence
+    quick = project(load_experiment("cartpole", quick=True).cells(), 2, cores=2)
+    assert not quick.unknown and 10 < quick.duration_s < 120

@@ -652,7 +652,7 @@ def reproduce(
     _print_projection(spec, folder, workers, only or ())
     if experiment in FULL_COST and spec.tier is None:
         typer.echo(f"note: the full {experiment} experiment is {FULL_COST[experiment]}; consider "
-                   "--executor ray --address ADDR on a cluster, or --quick for a smoke run.", err=True)
+                   "--executor ray --address ADDR on a cluster, or --quick for a smaller study.", err=True)
     summary = run_sweep(spec, folder, backend=_renamed(executor, backend, "--backend", "--executor", "local"), workers=workers, address=address, progress=progress,
                         only=only or ())
     report_folder = make_report(folder)

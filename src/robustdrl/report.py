@@ -558,13 +558,19 @@ def _seed_range(summary: pd.DataFrame) -> str:
     return str(low) if low == high else f"{low}–{high}"
 
 
+def _tier_name(experiment: dict[str, Any]) -> str | None:
+    """The tier a sweep ran (``quick`` or a named one), None for a full study."""
+    return experiment.get("tier") or ("quick" if experiment.get("quick") else None)
+
+
 def _tier_description(experiment: dict[str, Any]) -> str:
-    """The description of a named tier of a shipped (or still present) experiment file, if any."""
-    if not experiment.get("tier") or not experiment.get("name"):
+    """The description of the quick or a named tier of a shipped (or still present) experiment file, if any."""
+    tier = _tier_name(experiment)
+    if tier is None or not experiment.get("name"):
         return ""
 
     try:
-        return load_experiment(experiment["name"], tier=experiment["tier"]).tier_description
+        return load_experiment(experiment["name"], tier=tier).tier_description
     except InvalidInputError:
         return ""
 
@@ -582,7 +588,7 @@ def _markdown(results_dir: Path, table: pd.DataFrame, summary: pd.DataFrame, bas
         lines += [str(experiment["description"]), ""]
     departure = _tier_description(experiment)
     if departure:
-        lines += [f"**Tier `{experiment['tier']}`** — how it departs from the paper: {departure}", ""]
+        lines += [f"**Tier `{_tier_name(experiment)}`** — how it departs from the paper: {departure}", ""]
     lines += [
         f"From `{results_dir / 'results.csv'}`: {len(table)} episodes, {table.groupby(CURVE_KEYS[:-1] + ['seed']).ngroups} "
         f"trained agents. Regenerate with `robustdrl report {results_dir}`.",

@@ -136,6 +136,9 @@ class QRDQNConfig:
 CONFIGS: dict[str, QRDQNConfig] = {
     # Paper appendix D, "best hyperparameters for CartPole-v1" (+ RL Zoo schedule, see docstring).
     "cartpole": QRDQNConfig(),
+    # The CartPole hyperparameters on 64 x 64 hidden layers instead of 256 x 256: about a fifth of
+    # the compute per update, for the quick study (``reproduce cartpole --quick``).
+    "cartpole-small": QRDQNConfig(hidden=(64, 64)),
     # Paper appendix D, "best hyperparameters for Acrobot-v1".
     "acrobot": QRDQNConfig(
         learning_rate=6.3e-4,

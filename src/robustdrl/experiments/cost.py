@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Any
 
-from robustdrl.experiments.spec import Cell
+from robustdrl.experiments.spec import DEFAULT_BATCH, DEFAULT_LOOP, Cell
+from robustdrl.experiments.sweep import build_units
 
 COSTS_FILE = "step_costs.json"
 
@@ -58,7 +59,15 @@ def load_costs() -> dict[str, Any]:
 
 
 def cost_key(cell: Cell) -> str:
-    return f"{cell.env.split('-')[0]}/{cell.algo}/{cell.config}"
+    """``family/algo/config``, e.g. ``CartPole/qrdqn/cartpole``; a cell on a non-default loop or
+    batch (see :mod:`robustdrl.experiments.spec`) adds them (``:jax``, ``:jax:entry``), since they
+    change its cost."""
+    key = f"{cell.env.split('-')[0]}/{cell.algo}/{cell.config}"
+    if cell.loop != DEFAULT_LOOP or cell.batch != DEFAULT_BATCH:
+        key += f":{cell.loop}"
+    if cell.batch != DEFAULT_BATCH:
+        key += f":{cell.batch}"
+    return key
 
 
 def cell_seconds(cell: Cell, costs: dict[str, Any]) -> float | None:
@@ -72,22 +81,26 @@ def cell_seconds(cell: Cell, costs: dict[str, Any]) -> float | None:
 
 
 def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None, cores: int | None = None) -> Projection:
-    """List-schedule the cells, in the order given, on ``workers`` workers (each takes the next cell
-    when it is free, as the process pool does) and return when the last one ends.
+    """List-schedule the cells' work units (:func:`~robustdrl.experiments.sweep.build_units`: a
+    vmapped batch of fast-path cells runs on one worker), in the order given, on ``workers`` workers
+    (each takes the next unit when it is free, as the process pool does) and return when the last
+    one ends. A unit costs the sum of its cells' costs, which are per cell of such a unit.
 
     With more workers than ``cores``, each worker gets cores/workers of a core while all are busy,
-    so every cell takes workers/cores times its measured time (the per-step costs are of one worker
+    so every unit takes workers/cores times its measured time (the per-step costs are of one worker
     per core)."""
     costs = costs if costs is not None else load_costs()
     slowdown = max(1.0, workers / cores) if cores else 1.0
     free_at = [0.0] * max(workers, 1)
     unknown = []
-    for cell in cells:
-        seconds = cell_seconds(cell, costs)
-        if seconds is None:
-            unknown.append(cell.cell_id)
-            continue
-        heapq.heappush(free_at, heapq.heappop(free_at) + seconds * slowdown)
+    by_id = {cell.cell_id: cell for cell in cells}
+    for unit in build_units(cells):
+        members = [by_id[c["cell_id"]] for c in unit["cells"]]
+        seconds = [cell_seconds(cell, costs) for cell in members]
+        unknown += [cell.cell_id for cell, s in zip(members, seconds, strict=True) if s is None]
+        known = [s for s in seconds if s is not None]
+        if known:
+            heapq.heappush(free_at, heapq.heappop(free_at) + sum(known) * slowdown)
     return Projection(max(free_at), len(cells), workers, cores, tuple(unknown), costs.get("machine", "an unnamed CPU"))
 
 

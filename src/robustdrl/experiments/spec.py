@@ -43,11 +43,15 @@ Format (see ``experiments/cartpole.yaml`` for a full example)::
       values: "0.5:2.0:8"
       episodes: 10
     checkpoint_every: 10000            # optional: env steps between a host cell's checkpoints
+    loop: auto                         # optional (also per entry): auto, jax (the fast path) or gymnasium
+    batch: seeds                       # optional (also per entry): which fast-path cells share one
+                                       #   vmapped program: seeds (an entry's seeds at each α and
+                                       #   penalize mode, the default) or entry (all of an entry's cells)
     tiers:                             # optional, used by --tier NAME: named versions of the study
-      cpu:                             #   with the keys of quick: plus
+      cpu:                             #   with the keys of quick:, which may also hold
         description: why it departs    #   how it departs from the full study (shown in reports)
         configs: {tqc: tqc-default}    #   config swaps per algo (cell ids follow the config name)
-        steps: 150000
+        steps: 150000                  #   (and loop, batch: replacing every entry's)
 
 Algorithms without a distributional critic (``uses_risk = False``: SAC, PPO) ignore α and
 penalize, so multiplying them over the α grid would only repeat the same run: they run once per
@@ -73,28 +77,36 @@ from robustdrl.envs.native import is_native
 from robustdrl.envs.params import get_uncertainty_set
 from robustdrl.errors import InvalidInputError
 from robustdrl.evaluation import parse_values
-from robustdrl.fastpath import FAST_ALGOS
+from robustdrl.fastpath import AUTO_FAST_ALGOS, FAST_ALGOS
 from robustdrl.randomize import make_randomization
 from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, check_risk_param
 from robustdrl.search import plan_budget
 from robustdrl.validation import INT_LIMIT, PENALIZE_MODES, SEED_LIMIT, finite_float, replace_config, show
 
 TOP_KEYS = ("name", "description", "envs", "seeds", "steps", "evaluation", "algos", "quick", "tiers",
-            "checkpoint_every", "loop")
+            "checkpoint_every", "loop", "batch")
 DEFAULT_CHECKPOINT_EVERY = 10_000
-ALGO_KEYS = ("algo", "config", "label", "risk", "alpha", "penalize", "steps", "seeds", "overrides", "randomize", "loop")
+ALGO_KEYS = ("algo", "config", "label", "risk", "alpha", "penalize", "steps", "seeds", "overrides", "randomize", "loop",
+             "batch")
 # Which training loop a cell takes: auto (the fast path for the algorithms in
 # robustdrl.fastpath.AUTO_FAST_ALGOS on JAX-native envs, else the host loop), jax (the fast path:
 # every seed of an entry vmapped in one program) or gymnasium (the host loop). A cell's numbers
 # depend on its loop, so a non-default loop is part of the experiment's normal form.
 LOOPS = ("auto", "jax", "gymnasium")
 DEFAULT_LOOP = "auto"
+# Which fast-path cells train side by side in one vmapped program: seeds (an entry's seeds at each
+# (α, penalize), the default) or entry (every cell of the entry, one compilation for all). A cell's
+# numbers depend, beyond float rounding, on the batch it ran in, so a non-default batch is part of
+# the experiment's normal form.
+BATCHES = ("seeds", "entry")
+DEFAULT_BATCH = "seeds"
 EVALUATION_KEYS = ("param", "values", "episodes", "seed", "set", "set_points", "search")
 SEARCH_KEYS = ("budget", "episodes_per_candidate", "fresh_episodes")
 QUICK_KEYS = ("seeds", "steps", "alpha", "penalize", "values", "episodes")
-# A tier may also swap configs (``configs: {tqc: tqc-default}``) and say how it departs from the
-# full study (``description``, shown in reports).
-TIER_KEYS = (*QUICK_KEYS, "configs", "description")
+# A tier (quick: included) may also swap configs (``configs: {tqc: tqc-default}``), move every
+# entry to another loop or batch, and say how it departs from the full study (``description``,
+# shown in reports).
+TIER_KEYS = (*QUICK_KEYS, "configs", "loop", "batch", "description")
 _TIER_NAME = re.compile(r"^[a-z][a-z0-9-]*$")
 _ID_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
@@ -140,6 +152,7 @@ class AlgoSpec:
     risk: str = DEFAULT_RISK  # the risk measure; ``alphas`` are its parameters
     randomize: dict[str, Any] | str | None = None  # domain randomisation of the training physics (or a set name)
     loop: str = DEFAULT_LOOP  # one of LOOPS
+    batch: str = DEFAULT_BATCH  # one of BATCHES
 
 
 @dataclass(frozen=True)
@@ -159,6 +172,7 @@ class Cell:
     risk: str = DEFAULT_RISK  # the risk measure; ``alpha`` is its parameter
     randomize: dict[str, Any] | str | None = None  # {name: [low, high] | "low:high" | {values: [...]}} or a set name
     loop: str = DEFAULT_LOOP  # one of LOOPS
+    batch: str = DEFAULT_BATCH  # one of BATCHES
 
     @property
     def cell_id(self) -> str:
@@ -221,18 +235,18 @@ class Experiment:
 
 def _without_default_risk(data: dict[str, Any]) -> dict[str, Any]:
     """The normal form of mean − α·std entries and cells has no ``risk`` key, of entries and cells
-    without domain randomisation no ``randomize`` key, and of those on the default loop no ``loop``
-    key (as before any of them existed)."""
+    without domain randomisation no ``randomize`` key, and of those on the default loop or batch no
+    ``loop`` or ``batch`` key (as before any of them existed)."""
     return {k: v for k, v in data.items()
             if not ((k == "risk" and v == DEFAULT_RISK) or (k == "randomize" and v is None)
-                    or (k == "loop" and v == DEFAULT_LOOP))}
+                    or (k == "loop" and v == DEFAULT_LOOP) or (k == "batch" and v == DEFAULT_BATCH))}
 
 
 def _entry_cells(env: str, spec: AlgoSpec, evaluation: EvaluationSpec) -> list[Cell]:
 
     config = spec.config or agent_class(spec.algo).default_config_name(env)
     return [Cell(env, spec.algo, config, spec.label or config, alpha, penalize, seed, spec.steps,
-                 dict(spec.overrides), evaluation, spec.risk, spec.randomize, spec.loop)
+                 dict(spec.overrides), evaluation, spec.risk, spec.randomize, spec.loop, spec.batch)
             for penalize in spec.penalize for alpha in spec.alphas for seed in spec.seeds]
 
 
@@ -395,7 +409,8 @@ def load_experiment(path: str | Path, quick: bool = False, tier: str | None = No
     tiers = _read_tiers(check, top)
     reduction = _chosen_tier(check, tiers, tier)
     loop = _read_loop(check, top, "loop", DEFAULT_LOOP)
-    algos = [_algo_entry(check, entry, f"algos[{i}]", seeds, steps, loop)
+    batch = _read_batch(check, top, "batch", DEFAULT_BATCH)
+    algos = [_algo_entry(check, entry, f"algos[{i}]", seeds, steps, loop, batch)
              for i, entry in enumerate(check.items(top["algos"], "algos", "algorithm entries"))]
     _check_envs(check, envs, algos, evaluation, tiers)
     _check_distinct_cells(check, envs, algos, evaluation)
@@ -468,7 +483,7 @@ def _chosen_tier(check: _Checker, tiers: dict[str, dict[str, Any]], tier: str | 
         return {}
     if tier not in tiers:
         if tier == "quick":
-            check.fail("quick", "--quick needs a quick: section in the file (allowed keys: " + ", ".join(QUICK_KEYS) + ")")
+            check.fail("quick", "--quick needs a quick: section in the file (allowed keys: " + ", ".join(TIER_KEYS) + ")")
         allowed = ", ".join(sorted(tiers)) or "none (the file has no tiers: section)"
         check.fail("tiers", f"has no tier {tier!r}; allowed: {allowed}")
     return tiers[tier]
@@ -499,13 +514,18 @@ def _check_envs(check: _Checker, envs: list[str], algos: list[AlgoSpec], evaluat
 
 
 def _check_loop(check: _Checker, spec: AlgoSpec, key: str, env_id: str) -> None:
-    """``loop: jax`` needs an algorithm with a fast path and a JAX-native env."""
-    if spec.loop != "jax":
-        return
-    if spec.algo not in FAST_ALGOS:
-        check.fail(f"{key}.loop", f"{spec.algo} has no fast path; loop jax takes {', '.join(FAST_ALGOS)}")
-    if not is_native(env_id):
-        check.fail(f"{key}.loop", f"loop jax needs a JAX-native env; {env_id} is not one (use auto or gymnasium)")
+    """``loop: jax`` needs an algorithm with a fast path and a JAX-native env; ``batch: entry``
+    needs cells that take the fast path (host cells train one by one)."""
+    if spec.loop == "jax":
+        if spec.algo not in FAST_ALGOS:
+            check.fail(f"{key}.loop", f"{spec.algo} has no fast path; loop jax takes {', '.join(FAST_ALGOS)}")
+        if not is_native(env_id):
+            check.fail(f"{key}.loop", f"loop jax needs a JAX-native env; {env_id} is not one (use auto or gymnasium)")
+    fast = spec.loop == "jax" or (spec.loop == "auto" and spec.algo in AUTO_FAST_ALGOS and is_native(env_id))
+    if spec.batch != DEFAULT_BATCH and not fast:
+        check.fail(f"{key}.batch", f"batch {spec.batch} needs the fast path, and {spec.algo} on {env_id} with loop "
+                   f"{spec.loop} takes the host loop; use loop jax ({', '.join(FAST_ALGOS)} on a JAX-native env) "
+                   f"or batch {DEFAULT_BATCH}")
 
 
 def _check_grid(check: _Checker, env: Any, env_id: str, env_key: str, param: str, key: str, grid: Sequence[float]) -> None:
@@ -551,6 +571,9 @@ def _tier_algos(check: _Checker, envs: list[str], algos: list[AlgoSpec], reducti
                     _check_agent(check, spec, f"{where}.configs ({spec.algo})", env_id, env)
             finally:
                 env.close()
+    for env_id in envs:
+        for spec in kept:
+            _check_loop(check, spec, f"{where} ({spec.algo})", env_id)
     return kept
 
 
@@ -597,8 +620,18 @@ def _read_loop(check: _Checker, mapping: dict[str, Any], key: str, default: str)
     return loop
 
 
+def _read_batch(check: _Checker, mapping: dict[str, Any], key: str, default: str) -> str:
+    """A ``batch:`` key (one of :data:`BATCHES`), ``default`` where the mapping has none."""
+    if "batch" not in mapping:
+        return default
+    batch = mapping["batch"]
+    if batch not in BATCHES:
+        check.fail(key, f"must be one of {', '.join(BATCHES)}; got {show(batch)}")
+    return batch
+
+
 def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], steps: int | None,
-                loop: str = DEFAULT_LOOP) -> AlgoSpec:
+                loop: str = DEFAULT_LOOP, batch: str = DEFAULT_BATCH) -> AlgoSpec:
 
     entry = check.mapping(entry, key, ALGO_KEYS, required=("algo",))
     algo = check.string(entry["algo"], f"{key}.algo")
@@ -654,8 +687,9 @@ def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], s
         check.fail(f"{key}.randomize", "must be a named uncertainty set (e.g. hopper-2d) or a mapping of parameter "
                    "names to low:high (or [low, high]) or {values: [...]}, e.g. {pole_length: 0.5:2.0}")
     loop = _read_loop(check, entry, f"{key}.loop", loop)
+    batch = _read_batch(check, entry, f"{key}.batch", batch)
     return AlgoSpec(algo, config, label, alphas, penalize, entry_steps, entry_seeds, dict(overrides), uses_risk, risk,
-                    randomize, loop)
+                    randomize, loop, batch)
 
 
 def _read_risk(check: _Checker, entry: dict[str, Any], key: str, uses_risk: bool) -> str:
@@ -719,7 +753,7 @@ def _read_tiers(check: _Checker, top: dict[str, Any]) -> dict[str, dict[str, Any
     """Every reduction of the file, validated: ``quick:`` as the tier ``quick``, then ``tiers:``."""
     sections: dict[str, tuple[str, Any]] = {}
     if "quick" in top:
-        sections["quick"] = ("quick", check.mapping(top["quick"], "quick", QUICK_KEYS))
+        sections["quick"] = ("quick", check.mapping(top["quick"], "quick", TIER_KEYS))
     if "tiers" in top:
         named = top["tiers"]
         if not isinstance(named, dict) or not named:
@@ -750,6 +784,10 @@ def _read_tiers(check: _Checker, top: dict[str, Any]) -> dict[str, dict[str, Any
             tier["description"] = " ".join(check.string(section["description"], f"{key}.description").split())
         if "configs" in section:
             tier["configs"] = _tier_configs(check, section["configs"], f"{key}.configs")
+        if "loop" in section:
+            tier["loop"] = _read_loop(check, section, f"{key}.loop", DEFAULT_LOOP)
+        if "batch" in section:
+            tier["batch"] = _read_batch(check, section, f"{key}.batch", DEFAULT_BATCH)
         tiers[name] = tier
     return tiers
 
@@ -767,7 +805,7 @@ def _tier_configs(check: _Checker, value: Any, key: str) -> dict[str, str]:
 
 def _tier_entry(spec: AlgoSpec, tier: dict[str, Any]) -> AlgoSpec | None:
     """One algos entry reduced by a tier: α and penalize kept only where the tier lists them, seeds,
-    steps and config replaced where it gives them."""
+    steps, config, loop and batch replaced where it gives them."""
     alphas, penalize = tier.get("alpha"), tier.get("penalize")
     keep_alphas = spec.alphas if (alphas is None or not spec.uses_risk) else tuple(a for a in spec.alphas if a in alphas)
     keep_modes = spec.penalize if (penalize is None or not spec.uses_risk) else tuple(p for p in spec.penalize if p in penalize)
@@ -775,7 +813,8 @@ def _tier_entry(spec: AlgoSpec, tier: dict[str, Any]) -> AlgoSpec | None:
         return None
     return dataclasses.replace(spec, alphas=keep_alphas, penalize=keep_modes,
                                seeds=tier.get("seeds", spec.seeds), steps=tier.get("steps", spec.steps),
-                               config=tier.get("configs", {}).get(spec.algo, spec.config))
+                               config=tier.get("configs", {}).get(spec.algo, spec.config),
+                               loop=tier.get("loop", spec.loop), batch=tier.get("batch", spec.batch))
 
 
 __all__ = ["AlgoSpec", "Cell", "EvaluationSpec", "Experiment", "find_experiment", "load_experiment", "shipped_experiments"]

@@ -102,7 +102,8 @@ def uses_fast_path(cell: Cell) -> bool:
 
 def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[dict[str, Any]]:
     """Deterministic work units, in the cells' order: fast-path cells grouped over seeds by
-    (env, algo, config, label, steps, overrides, risk, α, penalize); every other cell alone.
+    (env, algo, config, label, steps, overrides, risk, α, penalize), or with ``batch: entry`` over
+    α and penalize as well; every other cell alone.
 
     The grouping depends only on the experiment, never on the backend or on which cells are already
     finished, so a cell is always trained in the same vmapped batch and gives the same numbers.
@@ -111,9 +112,10 @@ def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[
     groups: dict[tuple, dict[str, Any]] = {}
     for cell in cells:
         if uses_fast_path(cell):
+            per_cell = () if cell.batch == "entry" else (cell.alpha, cell.penalize)
             key = (cell.env, cell.algo, cell.config, cell.label, cell.steps,
-                   json.dumps(cell.overrides, sort_keys=True), cell.risk, cell.alpha, cell.penalize,
-                   json.dumps(cell.randomize, sort_keys=True), cell.loop)
+                   json.dumps(cell.overrides, sort_keys=True), cell.risk, *per_cell,
+                   json.dumps(cell.randomize, sort_keys=True), cell.loop, cell.batch)
             if key not in groups:
                 groups[key] = {"kind": "fast", "cells": [], "checkpoint_every": checkpoint_every}
                 units.append(groups[key])

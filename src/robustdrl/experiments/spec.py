@@ -612,22 +612,22 @@ def _check_set(check: _Checker, evaluation: EvaluationSpec, env_id: str, env: An
 
 def _read_loop(check: _Checker, mapping: dict[str, Any], key: str, default: str) -> str:
     """A ``loop:`` key (one of :data:`LOOPS`), ``default`` where the mapping has none."""
-    if "loop" not in mapping:
-        return default
-    loop = mapping["loop"]
-    if loop not in LOOPS:
-        check.fail(key, f"must be one of {', '.join(LOOPS)}; got {show(loop)}")
-    return loop
+    return _read_choice(check, mapping, "loop", LOOPS, key, default)
 
 
 def _read_batch(check: _Checker, mapping: dict[str, Any], key: str, default: str) -> str:
     """A ``batch:`` key (one of :data:`BATCHES`), ``default`` where the mapping has none."""
-    if "batch" not in mapping:
+    return _read_choice(check, mapping, "batch", BATCHES, key, default)
+
+
+def _read_choice(check: _Checker, mapping: dict[str, Any], name: str, allowed: tuple[str, ...], key: str,
+                 default: str) -> str:
+    if name not in mapping:
         return default
-    batch = mapping["batch"]
-    if batch not in BATCHES:
-        check.fail(key, f"must be one of {', '.join(BATCHES)}; got {show(batch)}")
-    return batch
+    value = mapping[name]
+    if value not in allowed:
+        check.fail(key, f"must be one of {', '.join(allowed)}; got {show(value)}")
+    return value
 
 
 def _algo_entry(check: _Checker, entry: Any, key: str, seeds: tuple[int, ...], steps: int | None,

@@ -151,9 +151,9 @@ def test_shipped_cartpole_full_and_quick():
         ("ppo", 0.0, "none"), ("qrdqn", 0.0, "both"), ("qrdqn", 1.0, "both"), ("qrdqn", 3.0, "both")]
     assert {c.seed for c in quick.cells()} == {0, 1} and {c.steps for c in quick.cells()} == {30_000}
     assert len(quick.evaluation.values) == 8 and quick.evaluation.episodes == 10
-    # Two programs in all, one per worker: PPO's two seeds, and QR-DQN's six cells on 64 x 64 layers.
+    # Two programs in all, one per worker: PPO's two seeds, and QR-DQN's six cells, on 64 x 64 layers.
     assert [(u["kind"], len(u["cells"])) for u in build_units(quick.cells())] == [("fast", 2), ("fast", 6)]
-    assert {c.config for c in quick.cells() if c.algo == "qrdqn"} == {"cartpole-small"}
+    assert {c.config for c in quick.cells()} == {"cartpole-small", "ppo-cartpole-small"}
     assert "2 of 5 seeds" in quick.tier_description
 
 

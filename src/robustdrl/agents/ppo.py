@@ -148,6 +148,9 @@ class PPOConfig:
 CONFIGS: dict[str, PPOConfig] = {
     # Paper appendix D, PPO column of "best hyperparameters for CartPole-v1" + RL Zoo (see docstring).
     "ppo-cartpole": PPOConfig(),
+    # ppo-cartpole on 64 x 64 hidden layers (RL Zoo's CartPole network, SB3's default) instead of
+    # 256 x 256, for the quick study (``reproduce cartpole --quick``).
+    "ppo-cartpole-small": PPOConfig(hidden=(64, 64)),
     # Paper appendix D, PPO column of "best hyperparameters for Acrobot-v1" + RL Zoo (see docstring).
     "ppo-acrobot": PPOConfig(
         lr_schedule="constant",

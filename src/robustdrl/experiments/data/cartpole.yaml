@@ -25,14 +25,15 @@ algos:
 quick:                          # --quick: about a minute on 2 cores
   description: >-
     2 of 5 seeds; alpha in {0, 1, 3} of {0, 1, 3, 5, 7}, full penalization only (no train/test
-    ablation); 30k env steps for QR-DQN (50k) and PPO (100k); QR-DQN with 64x64 hidden layers
-    (config cartpole-small) instead of 256x256; 8 pole lengths x 10 episodes instead of 16 x 20;
-    everything on the fast path, the six QR-DQN cells in one vmapped program.
+    ablation); 30k env steps for QR-DQN (50k) and PPO (100k); QR-DQN and PPO with 64x64 hidden
+    layers (configs cartpole-small, ppo-cartpole-small) instead of 256x256; 8 pole lengths x 10
+    episodes instead of 16 x 20; everything on the fast path, the six QR-DQN cells in one vmapped
+    program.
   seeds: [0, 1]
   steps: 30000
   alpha: [0, 1, 3]
   penalize: [both]
-  configs: {qrdqn: cartpole-small}
+  configs: {qrdqn: cartpole-small, ppo: ppo-cartpole-small}
   loop: jax                     # PPO too: both programs compile once, on the two workers
   batch: entry                  # QR-DQN's 6 cells in one program
   values: [0.5, 0.7, 0.9, 1.0, 1.2, 1.4, 1.7, 2.0]

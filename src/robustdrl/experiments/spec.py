@@ -42,7 +42,7 @@ Format (see ``experiments/cartpole.yaml`` for a full example)::
       penalize: [both]                 # keeps only these modes
       values: "0.5:2.0:8"
       episodes: 10
-    checkpoint_every: 10000            # optional: env steps between a host cell's checkpoints
+    checkpoint_every: 10000            # optional: env steps between the checkpoints of a cell in progress (a fast-path unit: per agent)
     loop: auto                         # optional (also per entry): auto, jax (the fast path) or gymnasium
     batch: seeds                       # optional (also per entry): which fast-path cells share one
                                        #   vmapped program: seeds (an entry's seeds at each α and

@@ -11,6 +11,9 @@ seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
 steps: 20000
 # Every entry's seeds vmapped in one program on the fast path.
 loop: jax
+# A unit (an entry's 10 seeds) takes an hour or more of a CPU core: checkpoint it often (the
+# chunking does not change the numbers).
+checkpoint_every: 2000
 evaluation:
   param: mass
   values: "0.5:2.0:16"

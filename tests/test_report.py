@@ -202,8 +202,12 @@ def test_a_verdict_that_picks_among_alphas_says_the_pick_is_in_sample():
 
 
 def test_quick_and_named_tiers_say_how_they_depart_from_the_paper():
+    from robustdrl.experiments import load_experiment
     from robustdrl.report import _tier_description
 
-    assert "2 of 5 seeds" in _tier_description({"name": "cartpole", "quick": True})
-    assert "150k steps" in _tier_description({"name": "hopper", "quick": False, "tier": "cpu"})
-    assert _tier_description({"name": "cartpole", "quick": False}) == ""  # the full study departs from nothing
+    quick = load_experiment("cartpole", quick=True).to_json()
+    assert "2 of 5 seeds" in _tier_description(quick)
+    assert "150k steps" in _tier_description(load_experiment("hopper", tier="cpu").to_json())
+    assert _tier_description(load_experiment("cartpole").to_json()) == ""  # the full study departs from nothing
+    # Results of an older version of the tier are not described by today's file.
+    assert _tier_description({**quick, "cells": quick["cells"][:-1]}) == ""

@@ -124,9 +124,15 @@ def test_batch_entry_trains_an_entry_in_one_program_and_writes_every_cell(tmp_pa
     assert summary.ok and summary.completed == 4
     from robustdrl import load
 
+    table = read_table(tmp_path / "out")
     for cell in experiment.cells()[:4]:
         agent = load(tmp_path / "out" / "cells" / cell.cell_id)
         assert (agent.alpha, agent.seed, agent.penalize) == (cell.alpha, cell.seed, "both")
+        # Each cell holds its own agent's rows only: 2 values x 2 episodes.
+        rows = pd.read_csv(tmp_path / "out" / "cells" / cell.cell_id / "evaluation.csv")
+        assert len(rows) == 4 and set(rows["alpha"]) == {cell.alpha} and set(rows["seed"]) == {cell.seed}
+    assert len(table) == 4 * 4 and not table.duplicated(["cell_id", "value", "episode"]).any()
+    assert (table.groupby("cell_id")["alpha"].nunique() == 1).all()
     assert not [p for p in (tmp_path / "out" / "cells").iterdir() if p.name.startswith(".partial")]
 
 

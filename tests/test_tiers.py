@@ -115,6 +115,13 @@ def test_projection_schedules_cells_on_workers(tmp_path):
     assert "on 3 workers sharing 2 cores" in shared.describe()
     assert project(cells, 2, costs, cores=2).duration_s == two.duration_s
     assert "sharing" not in project(cells, 2, costs, cores=2).describe()
+    # A unit with a finished cell still runs whole; a unit with none left is skipped.
+    qrdqn = [c for c in cells if c.algo == "qrdqn"]
+    a0 = [c.cell_id for c in qrdqn if c.alpha == 0]
+    some = project(cells, 1, costs, finished={a0[0]})
+    assert some.duration_s == pytest.approx(9 * 50.0) and some.cells == len(cells) - 1
+    done = project(cells, 1, costs, finished=set(a0))
+    assert done.duration_s == pytest.approx(6 * 50.0) and done.cells == len(cells) - 3
     assert format_duration(30) == "30 s" and format_duration(3000) == "50 min" and format_duration(36000) == "10.0 h"
 
 

@@ -668,11 +668,14 @@ def _print_projection(spec: Any, folder: Path, workers: int | None, only: Sequen
     import os
 
     from robustdrl.experiments.cost import project
-    from robustdrl.experiments.sweep import pending_cells
+    from robustdrl.experiments.sweep import pending_cells, select_cells
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    typer.echo(f"{spec.name}{f' --tier {spec.tier}' if spec.tier else ''}: "
-               f"{project(pending_cells(spec, folder, only), workers or min(2, cores), cores=cores).describe()}", err=True)
+    selected = select_cells(spec, only)
+    pending = {c.cell_id for c in pending_cells(spec, folder, only)}
+    finished = {c.cell_id for c in selected if c.cell_id not in pending}
+    projection = project(sorted(selected, key=lambda c: c.seed), workers or min(2, cores), cores=cores, finished=finished)
+    typer.echo(f"{spec.name}{f' --tier {spec.tier}' if spec.tier else ''}: {projection.describe()}", err=True)
 
 
 def run(argv: list[str] | None = None) -> int:

@@ -570,9 +570,11 @@ def _tier_description(experiment: dict[str, Any]) -> str:
         return ""
 
     try:
-        return load_experiment(experiment["name"], tier=tier).tier_description
+        spec = load_experiment(experiment["name"], tier=tier)
     except InvalidInputError:
         return ""
+    # Only where the file still describes these results (not an older version of the tier).
+    return spec.tier_description if spec.to_json() == experiment else ""
 
 
 def _markdown(results_dir: Path, table: pd.DataFrame, summary: pd.DataFrame, baselines: set[str],

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import heapq
 import json
+from collections.abc import Collection
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any
@@ -80,11 +81,15 @@ def cell_seconds(cell: Cell, costs: dict[str, Any]) -> float | None:
     return cell.steps * entry["train_step_s"] + episodes * entry["episode_steps"] * entry["eval_step_s"]
 
 
-def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None, cores: int | None = None) -> Projection:
+def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None, cores: int | None = None,
+            finished: Collection[str] = ()) -> Projection:
     """List-schedule the cells' work units (:func:`~robustdrl.experiments.sweep.build_units`: a
     vmapped batch of fast-path cells runs on one worker), in the order given, on ``workers`` workers
     (each takes the next unit when it is free, as the process pool does) and return when the last
     one ends. A unit costs the sum of its cells' costs, which are per cell of such a unit.
+
+    ``finished`` names cells already done: a unit with none left is skipped, and one with some
+    left runs whole (as the sweep reruns it), so give ``cells`` with the finished ones included.
 
     With more workers than ``cores``, each worker gets cores/workers of a core while all are busy,
     so every unit takes workers/cores times its measured time (the per-step costs are of one worker
@@ -94,14 +99,16 @@ def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None
     free_at = [0.0] * max(workers, 1)
     unknown = []
     by_id = {cell.cell_id: cell for cell in cells}
-    for unit in build_units(cells):
+    units = [u for u in build_units(cells) if any(c["cell_id"] not in finished for c in u["cells"])]
+    for unit in units:
         members = [by_id[c["cell_id"]] for c in unit["cells"]]
         seconds = [cell_seconds(cell, costs) for cell in members]
         unknown += [cell.cell_id for cell, s in zip(members, seconds, strict=True) if s is None]
         known = [s for s in seconds if s is not None]
         if known:
             heapq.heappush(free_at, heapq.heappop(free_at) + sum(known) * slowdown)
-    return Projection(max(free_at), len(cells), workers, cores, tuple(unknown), costs.get("machine", "an unnamed CPU"))
+    pending = sum(1 for u in units for c in u["cells"] if c["cell_id"] not in finished)
+    return Projection(max(free_at), pending, workers, cores, tuple(unknown), costs.get("machine", "an unnamed CPU"))
 
 
 __all__ = ["Projection", "cell_seconds", "format_duration", "load_costs", "project"]

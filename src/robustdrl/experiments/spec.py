@@ -47,6 +47,8 @@ Format (see ``experiments/cartpole.yaml`` for a full example)::
     batch: seeds                       # optional (also per entry): which fast-path cells share one
                                        #   vmapped program: seeds (an entry's seeds at each α and
                                        #   penalize mode, the default) or entry (all of an entry's cells)
+                                       #   (--only a part of such a program trains that part alone,
+                                       #   which can change its numbers: select whole programs)
     tiers:                             # optional, used by --tier NAME: named versions of the study
       cpu:                             #   with the keys of quick:, which may also hold
         description: why it departs    #   how it departs from the full study (shown in reports)
@@ -90,14 +92,15 @@ ALGO_KEYS = ("algo", "config", "label", "risk", "alpha", "penalize", "steps", "s
              "batch")
 # Which training loop a cell takes: auto (the fast path for the algorithms in
 # robustdrl.fastpath.AUTO_FAST_ALGOS on JAX-native envs, else the host loop), jax (the fast path:
-# every seed of an entry vmapped in one program) or gymnasium (the host loop). A cell's numbers
+# an entry's seeds vmapped in one program; see batch) or gymnasium (the host loop). A cell's numbers
 # depend on its loop, so a non-default loop is part of the experiment's normal form.
 LOOPS = ("auto", "jax", "gymnasium")
 DEFAULT_LOOP = "auto"
 # Which fast-path cells train side by side in one vmapped program: seeds (an entry's seeds at each
-# (α, penalize), the default) or entry (every cell of the entry, one compilation for all). A cell's
-# numbers depend, beyond float rounding, on the batch it ran in, so a non-default batch is part of
-# the experiment's normal form.
+# (α, penalize), the default) or entry (every cell of the entry, one compilation for all; entries
+# that differ only in α and penalize share it). A cell's numbers depend on the batch it ran in
+# (float rounding, compounded over training), so a non-default batch is part of the experiment's
+# normal form.
 BATCHES = ("seeds", "entry")
 DEFAULT_BATCH = "seeds"
 EVALUATION_KEYS = ("param", "values", "episodes", "seed", "set", "set_points", "search")

@@ -102,8 +102,8 @@ def uses_fast_path(cell: Cell) -> bool:
 
 def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[dict[str, Any]]:
     """Deterministic work units, in the cells' order: fast-path cells grouped over seeds by
-    (env, algo, config, label, steps, overrides, risk, α, penalize), or with ``batch: entry`` over
-    α and penalize as well; every other cell alone.
+    (env, algo, config, label, steps, overrides, risk, α, penalize, randomisation, loop), or with
+    ``batch: entry`` over α and penalize as well; every other cell alone.
 
     The grouping depends only on the experiment, never on the backend or on which cells are already
     finished, so a cell is always trained in the same vmapped batch and gives the same numbers.

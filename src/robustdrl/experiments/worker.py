@@ -2,7 +2,8 @@
 
 A *unit* is one cell, or — on the fast path (the cell's ``loop`` jax, or auto with a JAX-native
 env and an algo in :data:`robustdrl.fastpath.AUTO_FAST_ALGOS`) — every seed of one (env, algo,
-config, steps, α, penalize) trained as one vmapped program. The driver builds units the same way for every backend,
+config, label, steps, overrides, risk, randomisation, α, penalize) trained as one vmapped program
+(with ``batch: entry``, every α and penalize mode as well). The driver builds units the same way for every backend,
 so a cell's rows do not depend on the backend.
 
 Units arrive as plain JSON-able dicts in memory; results go back as files. Each cell folder is
@@ -183,7 +184,9 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
                     continue
                 agent = result.to_agent(index)
                 agent.config_name = cell["config"]
-                rows = table[table["seed"] == cell["seed"]].reset_index(drop=True)
+                # A unit's cells differ in seed, and with ``batch: entry`` in α and penalize too.
+                mine = (table["seed"] == cell["seed"]) & (table["alpha"] == cell["alpha"]) & (table["penalize"] == cell["penalize"])
+                rows = table[mine].reset_index(drop=True)
                 write_cell(cells_path, cell, agent, rows, seconds, set_outputs(agent, cell))
                 statuses.append({"cell_id": cell["cell_id"], "ok": True, "seconds": seconds})
             shutil.rmtree(partial, ignore_errors=True)

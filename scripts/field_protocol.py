@@ -43,10 +43,12 @@ from robustdrl.pretrained import list_pretrained
 from robustdrl.protocol import (
     FIELD_EPISODES,
     FIELD_POINTS,
+    ci_text,
     evaluate_on_set,
     grid_scores,
-    normalized_table,
+    protocol_summary,
     seed_summary,
+    summary_markdown,
 )
 from robustdrl.runs import atomic_write_bytes, atomic_write_text
 from robustdrl.search import plan_budget, worst_case_search
@@ -150,18 +152,14 @@ def read_grids(set_name: str) -> pd.DataFrame:
                       for f in files], ignore_index=True)
 
 
-def tabulate(set_name: str, reference: str | None) -> tuple[pd.DataFrame, str]:
+def tabulate(set_name: str, reference: str | None) -> tuple[pd.DataFrame, str | None]:
     grids = read_grids(set_name)
     order = [label for label, *_ in AGENTS[UNCERTAINTY_SETS[set_name].env]]
     scores = grid_scores(grids)
     scores["agent"] = pd.Categorical(scores["agent"], order, ordered=True)
     scores = scores.sort_values(["agent", "seed"])
     scores["agent"] = scores["agent"].astype(str)
-    summary = seed_summary(scores)
-    if reference is None:  # M2TD3 as in the field's tables, once its grids exist
-        reference = "M2TD3" if "M2TD3" in set(summary["agent"]) else "TD3 + DR"
-    if {"TD3", reference} <= set(summary["agent"]):
-        summary = normalized_table(summary, "TD3", reference)
+    summary, reference = protocol_summary(scores, reference=reference)
     DOCS.mkdir(parents=True, exist_ok=True)
     atomic_write_text(DOCS / f"{set_name}_seeds.csv", scores.to_csv(index=False, float_format="%.6g"))
     atomic_write_text(DOCS / f"{set_name}.csv", summary.to_csv(index=False, float_format="%.6g"))
@@ -175,26 +173,9 @@ def tabulate(set_name: str, reference: str | None) -> tuple[pd.DataFrame, str]:
     return summary, reference
 
 
-def _ci(row: pd.Series, name: str) -> str:
-    if pd.isna(row[f"{name}_ci_low"]):
-        return f"{row[name]:.1f}"
-    return f"{row[name]:.1f} [{row[f'{name}_ci_low']:.1f}, {row[f'{name}_ci_high']:.1f}]"
-
-
-def markdown(summary: pd.DataFrame, grids: pd.DataFrame, reference: str) -> str:
+def markdown(summary: pd.DataFrame, grids: pd.DataFrame, reference: str | None) -> str:
     episodes = int(grids.groupby(["agent", "seed"])["episode"].nunique().min())
-    normalized = "worst_normalized" in summary.columns
-    head = "| agent | seeds | worst case | average |" + (" worst case, normalised | average, normalised |" if normalized else "")
-    lines = [head, "| --- | ---: | --- | --- |" + (" ---: | ---: |" if normalized else "")]
-    for _, row in summary.iterrows():
-        cells = [str(row["agent"]), str(int(row["seeds"])), _ci(row, "worst"), _ci(row, "average")]
-        if normalized:
-            cells += [f"{row['worst_normalized']:.2f}", f"{row['average_normalized']:.2f}"]
-        lines.append("| " + " | ".join(cells) + " |")
-    scores = f"; normalised as (v − v_TD3) / |v_{reference} − v_TD3| on the IQMs" if normalized else ""
-    note = (f"IQM over seeds [95% bootstrap CI over seeds]; {FIELD_POINTS} points per dimension, {episodes} "
-            f"episodes per point{scores}.")
-    return "\n".join([*lines, "", note, ""])
+    return "\n".join([*summary_markdown(summary, reference, FIELD_POINTS, episodes), ""])
 
 
 def search_missing(set_name: str, budget: int, seeds: list[int], only: list[str] | None) -> None:
@@ -267,8 +248,8 @@ def search_table(set_name: str) -> str:
         where = "; ".join(f"s{d['training_seed']} ({'grid' if d['grid_fresh_mean'] < d['fresh_mean'] else 'search'}): "
                           + _where(d["grid_params"] if d["grid_fresh_mean"] < d["fresh_mean"] else d["params"])
                           for d in found if d["agent"] == row["agent"])
-        lines.append(f"| {row['agent']} | {int(row['seeds'])} | {_ci(row, 'lower')} | {_ci(row, 'search')} "
-                     f"| {_ci(row, 'grid')} | {where} |")
+        lines.append(f"| {row['agent']} | {int(row['seeds'])} | {ci_text(row, 'lower')} | {ci_text(row, 'search')} "
+                     f"| {ci_text(row, 'grid')} | {where} |")
     plan = plan_budget(first["budget"], len(first["params"]), first["episodes_per_candidate"])
     evolved = plan.population * (plan.generations + 1)
     k = first["grid_points"]

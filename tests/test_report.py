@@ -211,3 +211,38 @@ def test_quick_and_named_tiers_say_how_they_depart_from_the_paper():
     assert _tier_description(load_experiment("cartpole").to_json()) == ""  # the full study departs from nothing
     # Results of an older version of the tier are not described by today's file.
     assert _tier_description({**quick, "cells": quick["cells"][:-1]}) == ""
+
+
+def test_the_field_protocol_section_on_a_constructed_set_table(tmp_path):
+    # Per agent, every seed's mean return at the 2 × 2 grid's points is base + (0, 1, 2, 5): worst
+    # = base, average = base + 2. Bases: TD3 100, M2TD3 300, TQC α = 2 + DR 240, SAC 50 (three
+    # seeds each, all alike, so the IQM is the value and the CI collapses onto it).
+    from robustdrl.report import agent_label, set_protocol
+
+    agents = [("td3", 0.0, "none", "", 100.0), ("m2td3", 0.0, "none", "", 300.0),
+              ("tqc", 2.0, "both", "mass=0.5:2 length=0.5:2", 240.0), ("sac", 0.0, "none", "", 50.0)]
+    rows = []
+    for algo, alpha, penalize, randomize, base in agents:
+        for seed in range(3):
+            for (x, y), offset in zip([(0.5, 0.5), (0.5, 2.0), (2.0, 0.5), (2.0, 2.0)], [0, 1, 2, 5], strict=True):
+                for episode, noise in enumerate((-3.0, 3.0)):
+                    rows.append({"env": "Pendulum-v1", "algo": algo, "alpha": alpha, "penalize": penalize,
+                                 "randomize": randomize, "seed": seed, "param": "mass,length", "mass": x,
+                                 "length": y, "episode": episode, "return": base + offset + noise})
+    pd.DataFrame(rows).to_csv(tmp_path / "set_results.csv", index=False)
+    baselines = {"td3", "m2td3", "sac"}
+    summary, lines = set_protocol(tmp_path, baselines)
+    table = summary.set_index("agent")
+    assert list(table.index) == ["M2TD3", "SAC", "TD3", "TQC α = 2 + DR"]
+    np.testing.assert_allclose(table["worst"], [300.0, 50.0, 100.0, 240.0])
+    np.testing.assert_allclose(table["average"], [302.0, 52.0, 102.0, 242.0])
+    np.testing.assert_allclose(table["worst_normalized"], [1.0, -0.25, 0.0, 0.7])
+    assert set(table["reference"]) == {"M2TD3"} and set(table["seeds"]) == {3}
+    text = "\n".join(lines)
+    assert "| TQC α = 2 + DR | 3 | 240.0 [240.0, 240.0] | 242.0 [242.0, 242.0] | 0.70 | 0.70 |" in text
+    assert "2 points per dimension, 2 episodes per point" in text and "mass=0.5:2 length=0.5:2" in text
+    # Without M2TD3 (and without TD3 + DR) there is nothing to normalise against.
+    pd.DataFrame([r for r in rows if r["algo"] != "m2td3"]).to_csv(tmp_path / "set_results.csv", index=False)
+    summary, lines = set_protocol(tmp_path, baselines)
+    assert "worst_normalized" not in summary and "normalised" not in "\n".join(lines)
+    assert agent_label("qrdqn", 1.0, "mean_std", "test", "", set()) == "QR-DQN α = 1 (penalize test)"

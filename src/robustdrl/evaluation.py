@@ -411,7 +411,7 @@ def with_risk_column(table: pd.DataFrame) -> pd.DataFrame:
         table = table.assign(risk=DEFAULT_RISK)
     if "randomize" not in table.columns:
         return table.assign(randomize="")
-    return table.assign(randomize=table["randomize"].fillna("").astype(str))
+    return table.assign(randomize=table["randomize"].astype(object).fillna("").astype(str))
 
 
 def _require_columns(table: pd.DataFrame, columns: Sequence[str], what: str = "the table") -> None:

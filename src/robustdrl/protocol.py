@@ -29,7 +29,7 @@ from robustdrl.agents.base import Agent
 from robustdrl.envs.params import UncertaintySet, get_uncertainty_set
 from robustdrl.errors import InvalidInputError
 from robustdrl.evaluation import coordinate_columns, evaluate_robustness
-from robustdrl.report import iqm_ci
+from robustdrl.stats import iqm_ci
 from robustdrl.tables import grid_points
 from robustdrl.validation import check_int
 
@@ -127,5 +127,44 @@ def seed_summary(scores: pd.DataFrame, columns: Sequence[str] = ("worst", "avera
     return pd.DataFrame(rows)
 
 
-__all__ = ["FIELD_EPISODES", "FIELD_POINTS", "evaluate_on_set", "grid_scores", "normalized_score", "normalized_table",
-           "protocol_grid", "seed_summary"]
+def protocol_summary(scores: pd.DataFrame, baseline: str = "TD3", reference: str | None = None,
+                     agent: str = "agent") -> tuple[pd.DataFrame, str | None]:
+    """:func:`seed_summary` of per-seed :func:`grid_scores`, normalised against ``baseline`` and
+    ``reference`` where the table has both, and the reference used (None: not normalised).
+
+    Without a ``reference``: M2TD3, as in the field's tables, else ``TD3 + DR``, whichever is there."""
+    summary = seed_summary(scores, agent=agent)
+    names = set(summary[agent])
+    if reference is None:
+        reference = next((name for name in ("M2TD3", "TD3 + DR") if name in names), None)
+    if reference is None or not {baseline, reference} <= names or reference == baseline:
+        return summary, None
+    return normalized_table(summary, baseline, reference, agent=agent), reference
+
+
+def ci_text(row: Mapping[str, Any], name: str) -> str:
+    """``row[name]`` with its CI, "308.4 [275.7, 364.6]" (no CI from one seed: the value alone)."""
+    if pd.isna(row[f"{name}_ci_low"]):
+        return f"{row[name]:.1f}"
+    return f"{row[name]:.1f} [{row[f'{name}_ci_low']:.1f}, {row[f'{name}_ci_high']:.1f}]"
+
+
+def summary_markdown(summary: pd.DataFrame, reference: str | None, points: int, episodes: int,
+                     baseline: str = "TD3", agent: str = "agent") -> list[str]:
+    """The field's table of a :func:`protocol_summary`: per agent its seeds, the worst case and
+    the average over the grid (IQM [95% CI] over seeds) and, when normalised, both scores."""
+    normalized = reference is not None and "worst_normalized" in summary.columns
+    head = "| agent | seeds | worst case | average |" + (" worst case, normalised | average, normalised |" if normalized else "")
+    lines = [head, "| --- | ---: | --- | --- |" + (" ---: | ---: |" if normalized else "")]
+    for _, row in summary.iterrows():
+        cells = [str(row[agent]), str(int(row["seeds"])), ci_text(row, "worst"), ci_text(row, "average")]
+        if normalized:
+            cells += [f"{row['worst_normalized']:.2f}", f"{row['average_normalized']:.2f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    scores = (f"; normalised as (v − v_{baseline}) / |v_{reference} − v_{baseline}| on the IQMs" if normalized else "")
+    return [*lines, "", f"IQM over seeds [95% bootstrap CI over seeds]; {points} points per dimension, {episodes} "
+            f"episodes per point{scores}."]
+
+
+__all__ = ["FIELD_EPISODES", "FIELD_POINTS", "ci_text", "evaluate_on_set", "grid_scores", "normalized_score",
+           "normalized_table", "protocol_grid", "protocol_summary", "seed_summary", "summary_markdown"]

@@ -9,10 +9,11 @@ report goes to ``RESULTS_DIR/report/``:
 
     robustness.{png,pdf}             return against the perturbed parameter (the paper's figure)
     robustness_normalized.{png,pdf}  the same, each curve divided by its best mean
-    mean_performance.{png,pdf}       mean return over the grid against α (mean − α·std rows), ± std over seeds
+    mean_performance.{png,pdf}       mean return over the grid against α (mean − α·std rows), 95% CI over seeds
     ablation.{png,pdf}               QR-DQN penalize train / test / both at one α (if the sweep has it)
-    training_curves.{png,pdf}        episode return against env step, mean over seeds ± std
+    training_curves.{png,pdf}        episode return against env step, mean over seeds, 95% CI over seeds
     set_heatmap.{png,pdf}            mean return over a 2-parameter uncertainty set (evaluation.set)
+    set_summary.csv                  worst case and average over that set's grid per agent, normalised
     summary.csv                      the numbers of the tables below
     per_seed.csv                     nominal / worst-case / grid-mean return of every seed
     report.md                        tables and the "does the penalty buy robustness" verdict
@@ -31,7 +32,6 @@ import io
 import json
 import math
 import os
-import zlib
 from pathlib import Path
 from typing import Any
 
@@ -44,50 +44,21 @@ from robustdrl.evaluation import coordinate_columns, with_risk_column
 from robustdrl.experiments.spec import load_experiment
 from robustdrl.experiments.sweep import rebuild_tables
 from robustdrl.plots import plot_heatmap, plot_robustness, read_results
+from robustdrl.protocol import grid_scores, protocol_summary, summary_markdown
 from robustdrl.risk import DEFAULT_RISK, risk_label, risk_measure
 from robustdrl.runs import atomic_write_bytes, atomic_write_text
+from robustdrl.stats import CONFIDENCE, N_RESAMPLES, iqm, iqm_ci, seed_band
 
 REPORT_COLUMNS = ["env", "algo", "alpha", "penalize", "seed", "param", "value", "return"]
 METRICS_COLUMNS = ["step", "episode_return"]
 CURVE_KEYS = ["env", "algo", "alpha", "risk", "penalize", "randomize", "param"]
 STAT_NAMES = ("nominal", "worst", "grid_mean")
-CONFIDENCE = 0.95
-N_RESAMPLES = 2000
-BOOTSTRAP_SEED = 0
 ABLATION_MODES = ("train", "test", "both")
 
 
 # ----------------------------------------------------------------------------------------------
 # Statistics
 # ----------------------------------------------------------------------------------------------
-
-
-def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray | float:
-    """Interquartile mean: the mean of the middle 50 % (plain mean for fewer than 4 values)."""
-    from scipy import stats
-
-    return stats.trim_mean(values, 0.25, axis=axis)
-
-
-def iqm_ci(values: np.ndarray, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES,
-           seed: int = BOOTSTRAP_SEED) -> tuple[float, float, float]:
-    """(IQM, CI low, CI high) over seeds; percentile bootstrap with a fresh ``default_rng(seed)``.
-
-    A fresh generator per statistic makes every CI reproducible on its own (the tests recompute
-    them). Percentile, not BCa: BCa is undefined when every seed has the same return (CartPole's
-    500 cap). One seed gives no CI (NaN).
-    """
-    from scipy import stats
-
-    values = np.asarray(values, dtype=np.float64)
-    centre = float(iqm(values))
-    if len(values) < 2:
-        return centre, math.nan, math.nan
-    if np.all(values == values[0]):
-        return centre, centre, centre
-    result = stats.bootstrap((values,), iqm, n_resamples=n_resamples, confidence_level=confidence,
-                             method="percentile", vectorized=True, rng=np.random.default_rng(seed))
-    return centre, float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
 def nominal_grid_value(env: str, param: str, values: np.ndarray) -> float:
@@ -244,22 +215,6 @@ def _new_figure(panels: int, width: float = 5.0, height: float = 3.8):
     return fig, axes
 
 
-def seed_band(per_seed: np.ndarray, key: Any, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean over seeds (axis 0 of ``per_seed``, one row per training seed) and its percentile-
-    bootstrap CI over seeds, column by column, from a generator seeded by ``key`` (the curve's own:
-    a band does not change when another curve joins the figure). One seed: no band (NaN)."""
-    per_seed = np.atleast_2d(np.asarray(per_seed, np.float64))
-    mean = per_seed.mean(axis=0)
-    if len(per_seed) < 2:
-        return mean, np.full_like(mean, np.nan), np.full_like(mean, np.nan)
-    rng = np.random.default_rng([0, zlib.crc32(repr(key).encode())])
-    picks = rng.integers(0, len(per_seed), size=(n_resamples, len(per_seed)))
-    resampled = per_seed[picks].mean(axis=1)
-    tail = (1 - confidence) / 2 * 100
-    return mean, np.percentile(resampled, tail, axis=0), np.percentile(resampled, 100 - tail, axis=0)
-
-
 def _save_figure(fig, stem: Path, data: pd.DataFrame | None = None) -> list[Path]:
     """PNG and PDF, each rendered in memory and renamed into place, and the data drawn as CSV."""
 
@@ -389,8 +344,8 @@ AGENT_KEYS = ["env", "algo", "alpha", "risk", "penalize", "randomize"]
 
 def _with_agent_keys(table: pd.DataFrame) -> pd.DataFrame:
     """``penalize`` and ``randomize`` filled ("none", ""), the latter added to tables written without it."""
-    table["penalize"] = table["penalize"].fillna("none")
-    table["randomize"] = table["randomize"].fillna("") if "randomize" in table else ""
+    table["penalize"] = table["penalize"].astype(object).fillna("none")
+    table["randomize"] = table["randomize"].astype(object).fillna("").astype(str) if "randomize" in table else ""
     return table
 
 
@@ -417,6 +372,48 @@ def _set_grid_worst(results_dir: Path) -> pd.DataFrame | None:
     table = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str})))
     means = table.groupby([*AGENT_KEYS, "seed", *coordinate_columns(table)], dropna=False)["return"].mean()
     return means.groupby([*AGENT_KEYS, "seed"], dropna=False).min().reset_index(name="set_grid_worst")
+
+
+# Display names of the algorithms in the field's tables.
+ALGO_NAMES = {"qrdqn": "QR-DQN", "m2td3": "M2TD3", "rarl": "RARL"}
+
+
+def agent_label(algo: str, alpha: float, risk: str, penalize: str, randomize: str, baselines: set[str]) -> str:
+    """An agent as the field's tables name it: "TQC α = 2", "TD3 + DR", "QR-DQN cvar β=0.25 (penalize test)"."""
+    label = ALGO_NAMES.get(algo, algo.upper())
+    if algo not in baselines:
+        label += f" α = {alpha:g}" if risk == DEFAULT_RISK else f" {risk_label(risk, alpha)}"
+        if penalize not in ("both", "none") and alpha > 0:
+            label += f" (penalize {penalize})"
+    return label + (" + DR" if randomize else "")
+
+
+def set_protocol(results_dir: Path, baselines: set[str]) -> tuple[pd.DataFrame, list[str]] | None:
+    """The field's protocol (:mod:`robustdrl.protocol`) over set_results.csv: per env and agent, the
+    worst case and average over the set's grid, IQM [95% CI] over seeds, normalised against TD3
+    (fixed physics) and M2TD3 where both are there. The summary rows and the report's section."""
+    path = results_dir / "set_results.csv"
+    if not path.is_file():
+        return None
+    table = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str})))
+    if table.empty:
+        return None
+    table["agent"] = [agent_label(*key, baselines) for key in
+                      table[["algo", "alpha", "risk", "penalize", "randomize"]].itertuples(index=False)]
+    coords = coordinate_columns(table)
+    training = sorted(set(table.loc[table["randomize"] != "", "randomize"]))
+    lines = ["## The field's protocol over the uncertainty set", "",
+             f"Each seed's worst case and average over the set's grid ({' × '.join(coords)}): the minimum and the "
+             "mean of its mean return per grid point (in-sample), then summarised over seeds."
+             + (f" DR: training physics drawn uniformly from {'; '.join(training)} every episode." if training else ""), ""]
+    summaries = []
+    for env, rows in table.groupby("env", sort=True):
+        summary, reference = protocol_summary(grid_scores(rows))
+        points = int(rows[coords[0]].nunique())
+        episodes = int(rows.groupby(["agent", "seed", *coords])["episode"].nunique().min())
+        lines += [f"### {env}", "", *summary_markdown(summary, reference, points, episodes), ""]
+        summaries.append(summary.assign(env=env, reference=reference or ""))
+    return pd.concat(summaries, ignore_index=True), [*lines, "Machine-readable: `set_summary.csv`.", ""]
 
 
 def search_lines(results_dir: Path) -> list[str]:
@@ -578,7 +575,8 @@ def _tier_description(experiment: dict[str, Any]) -> str:
 
 
 def _markdown(results_dir: Path, table: pd.DataFrame, summary: pd.DataFrame, baselines: set[str],
-              figures: dict[str, str], skipped: list[str], ablation_alpha: float | None) -> str:
+              figures: dict[str, str], skipped: list[str], ablation_alpha: float | None,
+              set_section: list[str]) -> str:
     experiment: dict[str, Any] = {}
     try:
         experiment = json.loads((results_dir / "experiment.json").read_text())
@@ -614,6 +612,7 @@ def _markdown(results_dir: Path, table: pd.DataFrame, summary: pd.DataFrame, bas
             lines += [f"QR-DQN with the penalty at α = {ablation_alpha:g} applied in training only, at test only, and in "
                       "both phases (the paper's \"full penalization\"), with α = 0 for reference. Worst case over the grid:", ""]
             lines += _ablation_lines(summary, ablation_alpha) + [""]
+    lines += set_section
     lines += search_lines(results_dir)
     lines += ["## Tables", ""]
     for (env, param), panel in summary.groupby(["env", "param"], sort=True):
@@ -674,10 +673,14 @@ def make_report(results_dir: str | os.PathLike, out_dir: str | os.PathLike | Non
     if _set_heatmap(results_dir, baselines, out / "set_heatmap"):
         figures["Mean return over the uncertainty set"] = "set_heatmap.png"
 
+    on_set = set_protocol(results_dir, baselines)
+    if on_set is not None:
+        atomic_write_text(out / "set_summary.csv", on_set[0].to_csv(index=False, float_format="%.6g"))
     atomic_write_text(out / "per_seed.csv", seeds.to_csv(index=False))
     atomic_write_text(out / "summary.csv", summary.to_csv(index=False))
     atomic_write_text(out / "report.md", _markdown(results_dir, table, summary, baselines, figures, skipped,
-                                                   ablation[1] if ablation is not None else None))
+                                                   ablation[1] if ablation is not None else None,
+                                                   on_set[1] if on_set is not None else []))
     return out
 
 

@@ -252,6 +252,13 @@ def test_derived_tables_are_rebuilt_from_the_cells(reference, tmp_path):
     (kept / "results.csv").write_text(stale.to_csv(index=False))
     os.utime(kept / "results.csv", (1, 1))
     assert len(read_sweep_results(kept)) == len(read_table(reference))
+    # So is a table without a cell moved in from another sweep folder, its marker older than the table.
+    moved = sorted((kept / "cells").iterdir())[-1]
+    shutil.move(moved, tmp_path / moved.name)
+    rebuild_tables(kept)
+    shutil.move(tmp_path / moved.name, moved)
+    os.utime(moved / "complete.json", (1, 1))
+    assert len(read_sweep_results(kept)) == len(read_table(reference))
     (kept / "experiment.json").write_text("{")
     (kept / "results.csv").unlink()
     with pytest.raises(InvalidInputError, match=r"cannot rebuild its tables from experiment.json .*JSONDecodeError"):

@@ -148,11 +148,20 @@ def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
 
 
 def _tables_behind_cells(folder: Path, table: Path) -> bool:
-    """Whether ``table`` is missing or older than a complete cell's marker."""
+    """Whether ``table`` is missing, older than a complete cell's marker, or lacks a complete cell
+    of the experiment (a cell copied or moved in from another machine keeps its older marker)."""
     if not table.exists():
         return True
+    markers = list(folder.glob("cells/*/complete.json"))
     written = table.stat().st_mtime
-    return any(marker.stat().st_mtime > written for marker in folder.glob("cells/*/complete.json"))
+    if any(marker.stat().st_mtime > written for marker in markers):
+        return True
+    try:
+        cells = set(json.loads((folder / "experiment.json").read_text(encoding="utf-8"))["cells"])
+        built = set(pd.read_csv(table, usecols=["cell_id"], dtype=str)["cell_id"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False  # not a sweep's table: nothing to compare it with
+    return bool({marker.parent.name for marker in markers} & cells - built)
 
 
 def _cell_keys(table: pd.DataFrame, cells_dir: Path) -> dict[str, dict[str, Any]]:

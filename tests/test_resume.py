@@ -305,7 +305,18 @@ def test_fast_path_chunked_and_resumed_runs_equal_the_whole_run(case, tmp_path, 
     with pytest.raises(Interrupted):
         fastpath.train_many(algo, env, config, checkpoint=path, checkpoint_every=every, **kwargs)
     monkeypatch.setattr(fastpath, "_write_fast_checkpoint", original)
-    same_fast_run(reference, fastpath.train_many(algo, env, config, checkpoint=path, checkpoint_every=every, **kwargs))
+    meta = read_checkpoint(path)[1]
+    resumed = fastpath.train_many(algo, env, config, checkpoint=path, checkpoint_every=every, **kwargs)
+    same_fast_run(reference, resumed)
+    # Each agent records the env steps its checkpoint held (complete.json's resumed_from): all of
+    # them in the groups finished before it, those of the group in progress, none after it.
+    size, done, phase = kwargs["group_size"], int(meta["finished_groups"]), int(meta["next_phase"])
+    expected = np.zeros(len(reference.agents), np.int64)
+    expected[:done * size] = reference.curve_steps[-1]
+    expected[done * size:(done + 1) * size] = reference.curve_steps[phase - 1] if phase else 0
+    assert expected.any()
+    np.testing.assert_array_equal(resumed.resumed_from, expected)
+    assert len(reference.resumed_from) == len(reference.agents) and not reference.resumed_from.any()
     with pytest.raises(CheckpointError, match="another run"):
         fastpath.train_many(algo, env, config, checkpoint=path, checkpoint_every=every,
                             **{**kwargs, "seeds": [0, 2]})

@@ -81,6 +81,8 @@ class SweepResult:
     curve_episodes: np.ndarray  # (n_agents, n_phases) episodes ending in the phase
     env_params: dict[str, Any] = field(default_factory=dict)  # the training physics (nominal if empty)
     randomize: Randomization = Randomization()  # domain randomisation of the training physics
+    # (n_agents,) env steps each agent had in the checkpoint the run resumed from (0: from scratch)
+    resumed_from: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def state(self, index: int) -> Any:
         return jax.tree.map(lambda x: x[index], self.states)
@@ -240,7 +242,7 @@ def train_many(
     target = None if checkpoint is None else _Checkpoint(Path(checkpoint), every, identity)
     bar = _progress_bar(progress, program, algo, env_id, len(agents), len(groups))
     try:
-        outputs = _run_in_chunks(program, inputs, physics, groups, target, bar)
+        outputs, resumed = _run_in_chunks(program, inputs, physics, groups, target, bar)
     finally:
         if bar is not None:
             bar.close()
@@ -250,7 +252,7 @@ def train_many(
     states = jax.block_until_ready(states)
     return SweepResult(algo, env_id, config, config_name, total_timesteps, agents, states, program.steps,
                        np.asarray(returns, np.float64), np.asarray(episodes), dict(env_params or {}),
-                       randomization)
+                       randomization, np.repeat(resumed, [len(range(*g.indices(len(agents)))) for g in groups]))
 
 
 def _fast_config(algo: str, env_id: str, config: Any, risk: str | None, overrides: dict[str, Any]
@@ -402,16 +404,21 @@ def _progress_bar(progress: bool, program: RunProgram, algo: str, env_id: str, a
 
 
 def _run_in_chunks(program: RunProgram, inputs: tuple, physics: Any, groups: list[slice],
-                   checkpoint: _Checkpoint | None, bar: Any) -> list[Any]:
+                   checkpoint: _Checkpoint | None, bar: Any) -> tuple[list[Any], np.ndarray]:
     """Each group through one compiled chunk program, chunk after chunk; between chunks, the
     progress bar, a checkpoint every ``checkpoint.every`` phases (an existing checkpoint of the
-    same run is resumed), and :func:`robustdrl.signals.check` (on SIGTERM, a checkpoint first)."""
+    same run is resumed), and :func:`robustdrl.signals.check` (on SIGTERM, a checkpoint first).
+    Returns the groups' outputs and, per group, the env steps its agents resumed from."""
     start, chunk = _compiled(program)
     outputs, position = [], None
+    per_group = int(program.steps[-1])
+    resumed = np.zeros(len(groups), np.int64)
     if checkpoint is not None and checkpoint.path.exists():
         shapes = [jax.eval_shape(start, *(x[g] for x in inputs), physics) for g in groups]
         outputs, position = _read_fast_checkpoint(checkpoint.path, checkpoint.identity, shapes)
-    per_group = int(program.steps[-1])
+        resumed[:len(outputs)] = per_group
+        if len(outputs) < len(groups) and position[2] > 0:
+            resumed[len(outputs)] = int(program.steps[position[2] - 1])
     for index in range(len(outputs), len(groups)):
         group = groups[index]
         if position is not None:
@@ -446,7 +453,7 @@ def _run_in_chunks(program: RunProgram, inputs: tuple, physics: Any, groups: lis
             if signals.requested() is not None:
                 signals.check(save)
         outputs.append((carry[0], _joined(curves)))
-    return outputs
+    return outputs, resumed
 
 
 _EXECUTABLES: dict[Any, Any] = {}

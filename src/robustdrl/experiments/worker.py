@@ -187,7 +187,7 @@ def run_unit(unit: dict[str, Any], cells_dir: str) -> list[dict[str, Any]]:
                 # A unit's cells differ in seed, and with ``batch: entry`` in α and penalize too.
                 mine = (table["seed"] == cell["seed"]) & (table["alpha"] == cell["alpha"]) & (table["penalize"] == cell["penalize"])
                 rows = table[mine].reset_index(drop=True)
-                write_cell(cells_path, cell, agent, rows, seconds, set_outputs(agent, cell))
+                write_cell(cells_path, cell, agent, rows, seconds, set_outputs(agent, cell), int(result.resumed_from[index]))
                 statuses.append({"cell_id": cell["cell_id"], "ok": True, "seconds": seconds})
             shutil.rmtree(partial, ignore_errors=True)
         else:

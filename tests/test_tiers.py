@@ -9,7 +9,7 @@ import pytest
 from robustdrl.cli import run
 from robustdrl.errors import InvalidInputError
 from robustdrl.experiments import load_experiment
-from robustdrl.experiments.cost import format_duration, project
+from robustdrl.experiments.cost import evaluation_episodes, format_duration, project
 from robustdrl.experiments.sweep import pending_cells
 
 BASE = """
@@ -108,7 +108,7 @@ def test_projection_schedules_cells_on_workers(tmp_path):
     assert one.duration_s == pytest.approx(9 * 50.0)  # 9 QR-DQN cells of 50 s; PPO unmeasured
     # The 9 cells are 3 vmapped units of 3 seeds (150 s each), and a unit runs on one worker.
     assert two.duration_s == pytest.approx(2 * 150.0)
-    assert len(one.unknown) == 3 and "3 cells with no measured cost" in one.describe()
+    assert len(one.unknown) == 3 and "for 9 cells on 1 workers (and 3 cells with no measured cost" in one.describe()
     # Workers beyond the cores share them: 3 workers on 2 cores run each unit 1.5x slower.
     shared = project(cells, 3, costs, cores=2)
     assert shared.duration_s == pytest.approx(150.0 * 1.5)  # 3 units on 3 workers
@@ -123,6 +123,20 @@ def test_projection_schedules_cells_on_workers(tmp_path):
     done = project(cells, 1, costs, finished=set(a0))
     assert done.duration_s == pytest.approx(6 * 50.0) and done.cells == len(cells) - 3
     assert format_duration(30) == "30 s" and format_duration(3000) == "50 min" and format_duration(36000) == "10.0 h"
+
+
+def test_the_projection_counts_the_set_grid_and_the_search(tmp_path):
+    # 4 grid values x 5 episodes; cartpole-2d's 3 x 3 grid x 5 episodes; a search of 100 episodes
+    # and 2 x 20 fresh ones: 20 + 45 + 140 = 205 episodes of at most 500 steps at 1 ms a step.
+    costs = {"machine": "test", "costs": {
+        "CartPole/qrdqn/cartpole": {"train_step_s": 0.0, "eval_step_s": 1e-3, "episode_steps": 500}}}
+    text = BASE.replace("episodes: 5}", "episodes: 5, set: cartpole-2d, set_points: 3, "
+                                        "search: {budget: 100, episodes_per_candidate: 5, fresh_episodes: 20}}")
+    cell = next(c for c in load_experiment(write(tmp_path, text)).cells() if c.algo == "qrdqn")
+    assert evaluation_episodes(cell) == 205
+    assert project([cell], 1, costs).duration_s == pytest.approx(205 * 500 * 1e-3)
+    plain = next(c for c in load_experiment(write(tmp_path, BASE)).cells() if c.algo == "qrdqn")
+    assert evaluation_episodes(plain) == 20
 
 
 def test_a_tier_moves_every_entry_to_a_loop_and_batch(tmp_path):

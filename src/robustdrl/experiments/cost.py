@@ -3,8 +3,8 @@ over the cells still to run and scheduled on the workers as the sweep schedules 
 
 The costs (``data/step_costs.json``) are seconds per env step for training (behaviour action, env
 step and the update, one single-threaded worker per core, both cores busy) and per evaluation env
-step, per (env family, algorithm, config), measured by ``bench/step_costs.py`` or from finished
-sweep cells. Other CPUs differ: the projection is a guide, said as such.
+step, per (env family, algorithm, config), measured by the benchmarks (``bench/``) or from
+finished sweep cells. Other CPUs differ: the projection is a guide, said as such.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Any
 
+from robustdrl.envs.params import get_uncertainty_set
 from robustdrl.experiments.spec import DEFAULT_BATCH, DEFAULT_LOOP, Cell
 from robustdrl.experiments.sweep import build_units
 
@@ -39,11 +40,12 @@ class Projection:
         if len(self.unknown) == self.cells:
             return (f"{self.cells} cells to run; no projected wall time: their per-step costs have not been "
                     f"measured (bench them, or add finished cells' costs to {COSTS_FILE})")
-        text = f"projected wall time {format_duration(self.duration_s)} for {self.cells} cells on {self.workers} workers"
+        known = self.cells - len(self.unknown)
+        text = f"projected wall time {format_duration(self.duration_s)} for {known} cells on {self.workers} workers"
         if self.cores is not None and self.workers > self.cores:
             text += f" sharing {self.cores} cores"
         if self.unknown:
-            text += f" (plus {len(self.unknown)} cells with no measured cost)"
+            text += f" (and {len(self.unknown)} cells with no measured cost, not projected)"
         return text + f"; per-step costs measured on {self.machine}, other CPUs differ"
 
 
@@ -71,14 +73,27 @@ def cost_key(cell: Cell) -> str:
     return key
 
 
+def evaluation_episodes(cell: Cell) -> int:
+    """The episodes a cell is evaluated on: its grid's, its uncertainty set's grid's
+    (``set_points`` per dimension) and its worst-case search's (the budget and the fresh episodes
+    at the two points it re-scores)."""
+    ev = cell.evaluation
+    episodes = len(ev.values) * ev.episodes
+    if ev.set_name is not None:
+        dimensions = len(get_uncertainty_set(ev.set_name, cell.env).bounds)
+        episodes += ev.set_points ** dimensions * ev.episodes
+        if ev.search_budget is not None:
+            episodes += ev.search_budget + 2 * ev.search_fresh
+    return episodes
+
+
 def cell_seconds(cell: Cell, costs: dict[str, Any]) -> float | None:
-    """Training steps × the training cost + the evaluation grid's env steps (each episode at the
-    env's step limit, an upper bound) × the evaluation cost; None when the cost was never measured."""
+    """Training steps × the training cost + the evaluation's env steps (each episode at the env's
+    step limit, an upper bound) × the evaluation cost; None when the cost was never measured."""
     entry = costs["costs"].get(cost_key(cell))
     if entry is None:
         return None
-    episodes = len(cell.evaluation.values) * cell.evaluation.episodes
-    return cell.steps * entry["train_step_s"] + episodes * entry["episode_steps"] * entry["eval_step_s"]
+    return cell.steps * entry["train_step_s"] + evaluation_episodes(cell) * entry["episode_steps"] * entry["eval_step_s"]
 
 
 def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None, cores: int | None = None,
@@ -111,4 +126,4 @@ def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None
     return Projection(max(free_at), pending, workers, cores, tuple(unknown), costs.get("machine", "an unnamed CPU"))
 
 
-__all__ = ["Projection", "cell_seconds", "format_duration", "load_costs", "project"]
+__all__ = ["Projection", "cell_seconds", "evaluation_episodes", "format_duration", "load_costs", "project"]

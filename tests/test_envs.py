@@ -127,7 +127,7 @@ def test_acrobot_refuses_link_length_2_with_the_reason():
 
 def test_pendulum_step_follows_its_equation():
     mass, length, gravity = 2.0, 0.5, 9.0
-    env = make_env("Pendulum-v1", mass=mass, length=length, gravity=gravity)
+    env = make_env("Pendulum-v1", mass=mass, pendulum_length=length, gravity=gravity)
     env.reset(seed=0)
     theta, theta_dot, torque, dt = 0.4, -0.3, 1.5, 0.05
     env.unwrapped.state = np.array([theta, theta_dot])
@@ -229,7 +229,7 @@ def test_cartpole_specs_follow_the_design():
     assert specs["pole_length"].unit == "m" and specs["pole_length"].low > 0
     assert all(s.low <= s.default <= s.high for s in specs.values())
     assert [s.name for s in param_specs("Acrobot-v1")] == ["link_length_1", "link_mass_1", "link_mass_2"]
-    assert {s.name: s.default for s in param_specs("Pendulum-v1")} == {"mass": 1.0, "length": 1.0, "gravity": 10.0}
+    assert {s.name: s.default for s in param_specs("Pendulum-v1")} == {"mass": 1.0, "pendulum_length": 1.0, "gravity": 10.0}
 
 
 def test_defaults_are_gymnasiums_nominal_physics():
@@ -273,7 +273,8 @@ def test_params_module_is_pure_data():
     ("CartPole-v1", {"gravity": float("inf")}, "finite"),
     ("CartPole-v1", {"pole_length": "long"}, "must be a number"),
     ("CartPole-v1", {"pole_length": True}, "must be a number"),
-    ("Pendulum-v1", {"length": -1.0}, "is a length and must be > 0"),
+    ("Pendulum-v1", {"pendulum_length": -1.0}, "is a length and must be > 0"),
+    ("Pendulum-v1", {"length": 1.0}, "use pendulum_length"),
     ("Acrobot-v1", {"link_mass_1": 0.0}, "is a mass and must be > 0"),
     ("Hopper-v5", {"mass_scale": 0.0}, "must be > 0"),
     ("Hopper-v5", {"head_mass_scale": 2.0}, "valid: mass_scale .*torso_mass_scale"),
@@ -323,3 +324,22 @@ def test_cli_params_bad_env_is_a_one_line_error(capsys, env_id):
     captured = capsys.readouterr()
     assert captured.err.startswith("error: ") and captured.err.count("\n") == 1
     assert "Traceback" not in captured.err and captured.out == ""
+
+
+def test_no_parameter_takes_a_results_column_name():
+    # A set's parameters become columns of the results table beside its own (episode length is
+    # "length"): a parameter of the same name would silently overwrite one of them.
+    from robustdrl.envs.params import CLASSIC_FAMILIES, MUJOCO_GLOBAL_SPECS, UNCERTAINTY_SETS
+    from robustdrl.tables import RESERVED_COLUMNS, result_table
+
+    names = {s.name for family in CLASSIC_FAMILIES.values() for s in family.specs}
+    names |= {s.name for s in MUJOCO_GLOBAL_SPECS}
+    names |= {name for chosen in UNCERTAINTY_SETS.values() for name in chosen.names}
+    assert "pendulum_length" in names and not names & RESERVED_COLUMNS
+    table = result_table("Pendulum-v1", {"seed": 0}, {"mass": [1.0, 2.0], "pendulum_length": [0.5, 1.0]},
+                         np.full((4, 2), -100.0), np.full((4, 2), 200))
+    assert table["pendulum_length"].tolist() == [0.5, 0.5, 1.0, 1.0, 0.5, 0.5, 1.0, 1.0]
+    assert (table["length"] == 200).all()
+    with pytest.raises(ValueError, match="length would overwrite"):
+        result_table("Pendulum-v1", {"seed": 0}, {"mass": [1.0, 2.0], "length": [0.5, 1.0]},
+                     np.zeros((4, 2)), np.zeros((4, 2)))

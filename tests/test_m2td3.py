@@ -15,7 +15,7 @@ from robustdrl.agents.m2td3 import M2TD3, M2TD3Config, OmegaBox
 from robustdrl.errors import InvalidInputError
 from robustdrl.replay import Transition, replay_add, replay_init
 
-BOX = OmegaBox(("mass", "length"), (0.5, 0.5), (2.0, 2.0))
+BOX = OmegaBox(("mass", "pendulum_length"), (0.5, 0.5), (2.0, 2.0))
 TINY = M2TD3Config(actor_hidden=(16,), critic_hidden=(16,), batch_size=32, learning_starts=0)
 OBS_DIM, ACTION_DIM = 3, 1
 
@@ -126,7 +126,7 @@ def test_host_loop_sets_each_episodes_physics_in_the_set():
     stored = np.asarray(agent._buffer.data.action[:1000, 1:])
     for episode in range(5):  # every transition stores its episode's ω beside the action
         np.testing.assert_allclose(stored[episode * 200:(episode + 1) * 200],
-                                   np.tile([seen[episode]["mass"], seen[episode]["length"]], (200, 1)), rtol=1e-6)
+                                   np.tile([seen[episode]["mass"], seen[episode]["pendulum_length"]], (200, 1)), rtol=1e-6)
     assert agent.describe()["config"]["uncertainty"] == "pendulum-2d"
 
 

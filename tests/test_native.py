@@ -15,7 +15,7 @@ CASES = [
     ("Acrobot-v1", {}, [0.05, -0.05, 0.02, 0.01], "discrete"),
     ("Acrobot-v1", {"link_length_1": 1.3, "link_mass_2": 1.4}, [0.08, 0.03, -0.05, 0.1], "discrete"),
     ("Pendulum-v1", {}, [2.0, 0.5], "continuous"),
-    ("Pendulum-v1", {"mass": 1.3, "length": 0.8, "gravity": 9.0}, [-1.0, -0.4], "continuous"),
+    ("Pendulum-v1", {"mass": 1.3, "pendulum_length": 0.8, "gravity": 9.0}, [-1.0, -0.4], "continuous"),
 ]
 
 

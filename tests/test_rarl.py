@@ -46,7 +46,7 @@ def test_each_turn_updates_one_player_only():
 
 
 def test_adversary_physics_stay_in_the_set():
-    agent = RARL("Pendulum-v1", uncertainty="mass=0.5:2.0 length=0.8:1.2", learning_starts=100, alternate_every=50,
+    agent = RARL("Pendulum-v1", uncertainty="mass=0.5:2.0 pendulum_length=0.8:1.2", learning_starts=100, alternate_every=50,
                  seed=3, **TINY)
     seen = []
     original = agent.env.choose
@@ -54,13 +54,13 @@ def test_adversary_physics_stay_in_the_set():
     agent.learn(400)
     assert len(seen) == 400  # every step
     masses = np.array([v["mass"] for v in seen])
-    lengths = np.array([v["length"] for v in seen])
+    lengths = np.array([v["pendulum_length"] for v in seen])
     assert masses.min() >= 0.5 and masses.max() <= 2.0 and lengths.min() >= 0.8 and lengths.max() <= 1.2
     assert masses.std() > 0  # it does move them
     # The most extreme actions map onto the bounds exactly, never past them.
     agent.env.choose = original
     agent._env_action(np.array([0.0, 5.0, -5.0], np.float32))
-    assert agent.env.chosen_params == {"mass": 2.0, "length": 0.8}
+    assert agent.env.chosen_params == {"mass": 2.0, "pendulum_length": 0.8}
     stored = np.asarray(agent._buffer.data.action[:400])
     assert stored.shape == (400, 3) and np.abs(stored).max() <= 1.0
 
@@ -68,7 +68,7 @@ def test_adversary_physics_stay_in_the_set():
 @pytest.mark.parametrize("kwargs, message", [
     ({}, "trains over an uncertainty set"),
     ({"uncertainty": "nosuch"}, "unknown uncertainty set"),
-    ({"uncertainty": "length=0.01:3"}, "length"),
+    ({"uncertainty": "pendulum_length=0.01:3"}, "pendulum_length"),
     ({"uncertainty": "pendulum-2d", "alternate_every": 0}, "alternate_every"),
 ])
 def test_bad_input_is_refused(kwargs, message):

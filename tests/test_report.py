@@ -220,15 +220,15 @@ def test_the_field_protocol_section_on_a_constructed_set_table(tmp_path):
     from robustdrl.report import agent_label, set_protocol
 
     agents = [("td3", 0.0, "none", "", 100.0), ("m2td3", 0.0, "none", "", 300.0),
-              ("tqc", 2.0, "both", "mass=0.5:2 length=0.5:2", 240.0), ("sac", 0.0, "none", "", 50.0)]
+              ("tqc", 2.0, "both", "mass=0.5:2 pendulum_length=0.5:2", 240.0), ("sac", 0.0, "none", "", 50.0)]
     rows = []
     for algo, alpha, penalize, randomize, base in agents:
         for seed in range(3):
             for (x, y), offset in zip([(0.5, 0.5), (0.5, 2.0), (2.0, 0.5), (2.0, 2.0)], [0, 1, 2, 5], strict=True):
                 for episode, noise in enumerate((-3.0, 3.0)):
                     rows.append({"env": "Pendulum-v1", "algo": algo, "alpha": alpha, "penalize": penalize,
-                                 "randomize": randomize, "seed": seed, "param": "mass,length", "mass": x,
-                                 "length": y, "episode": episode, "return": base + offset + noise})
+                                 "randomize": randomize, "seed": seed, "param": "mass,pendulum_length", "mass": x,
+                                 "pendulum_length": y, "episode": episode, "return": base + offset + noise})
     pd.DataFrame(rows).to_csv(tmp_path / "set_results.csv", index=False)
     baselines = {"td3", "m2td3", "sac"}
     summary, lines = set_protocol(tmp_path, baselines)
@@ -240,7 +240,7 @@ def test_the_field_protocol_section_on_a_constructed_set_table(tmp_path):
     assert set(table["reference"]) == {"M2TD3"} and set(table["seeds"]) == {3}
     text = "\n".join(lines)
     assert "| TQC α = 2 + DR | 3 | 240.0 [240.0, 240.0] | 242.0 [242.0, 242.0] | 0.70 | 0.70 |" in text
-    assert "2 points per dimension, 2 episodes per point" in text and "mass=0.5:2 length=0.5:2" in text
+    assert "2 points per dimension, 2 episodes per point" in text and "mass=0.5:2 pendulum_length=0.5:2" in text
     # Without M2TD3 (and without TD3 + DR) there is nothing to normalise against.
     pd.DataFrame([r for r in rows if r["algo"] != "m2td3"]).to_csv(tmp_path / "set_results.csv", index=False)
     summary, lines = set_protocol(tmp_path, baselines)

@@ -108,7 +108,7 @@ def test_projection_schedules_cells_on_workers(tmp_path):
     assert one.duration_s == pytest.approx(9 * 50.0)  # 9 QR-DQN cells of 50 s; PPO unmeasured
     # The 9 cells are 3 vmapped units of 3 seeds (150 s each), and a unit runs on one worker.
     assert two.duration_s == pytest.approx(2 * 150.0)
-    assert len(one.unknown) == 3 and "for 9 cells on 1 workers (and 3 cells with no measured cost" in one.describe()
+    assert len(one.unknown) == 3 and "for 9 cells on 1 worker (and 3 cells with no measured cost" in one.describe()
     # Workers beyond the cores share them: 3 workers on 2 cores run each unit 1.5x slower.
     shared = project(cells, 3, costs, cores=2)
     assert shared.duration_s == pytest.approx(150.0 * 1.5)  # 3 units on 3 workers

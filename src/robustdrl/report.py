@@ -148,11 +148,14 @@ def read_sweep_results(results_dir: str | os.PathLike) -> pd.DataFrame:
 
 
 def _tables_behind_cells(folder: Path, table: Path) -> bool:
-    """Whether ``table`` is missing, older than a complete cell's marker, or lacks a complete cell
-    of the experiment (a cell copied or moved in from another machine keeps its older marker)."""
+    """Whether ``table`` (or the set's table, where cells have set evaluations) is missing, older
+    than a complete cell's marker, or lacks a complete cell of the experiment (a cell copied or
+    moved in from another machine keeps its older marker)."""
     if not table.exists():
         return True
     markers = list(folder.glob("cells/*/complete.json"))
+    if not (folder / "set_results.csv").exists() and any((m.parent / "set_evaluation.csv").is_file() for m in markers):
+        return True
     written = table.stat().st_mtime
     if any(marker.stat().st_mtime > written for marker in markers):
         return True

@@ -19,11 +19,20 @@ def grid_points(axes: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:
 
 
 
+# The columns of a results table, as written here and added by sweeps and reports: a parameter
+# of the physics may not take one of these names, or its column would overwrite one of them.
+RESERVED_COLUMNS = frozenset({"env", "algo", "alpha", "penalize", "seed", "param", "value", "episode", "return",
+                              "length", "risk", "randomize", "cell_id", "source", "agent", "points"})
+
+
 def result_table(env_id: str, meta: dict[str, Any], axes: Mapping[str, Sequence[float]],
                   returns: np.ndarray, lengths: np.ndarray) -> pd.DataFrame:
     """The tidy table of one policy's episodes, ``returns`` and ``lengths`` of shape (points,
     episodes) over the product of ``axes``: ``param, value`` for one axis (the paper's grid), one
     column per parameter otherwise; ``meta`` gives the ``algo, alpha, penalize, seed, risk`` columns."""
+    clashing = sorted(RESERVED_COLUMNS.intersection(axes)) if len(axes) > 1 else []
+    if clashing:
+        raise ValueError(f"parameter name(s) {', '.join(clashing)} would overwrite the results table's columns")
     points, episodes = returns.shape
     n = points * episodes
     columns: dict[str, Any] = {
@@ -46,4 +55,4 @@ def result_table(env_id: str, meta: dict[str, Any], axes: Mapping[str, Sequence[
     return pd.DataFrame(columns)
 
 
-__all__ = ["grid_points", "result_table"]
+__all__ = ["RESERVED_COLUMNS", "grid_points", "result_table"]

@@ -183,18 +183,19 @@ ACROBOT = ParamFamily(
 
 
 def pendulum_physics(values: Mapping[str, float]) -> dict[str, float]:
-    return {"m": values["mass"], "l": values["length"], "g": values["gravity"]}
+    return {"m": values["mass"], "l": values["pendulum_length"], "g": values["gravity"]}
 
 
 PENDULUM = ParamFamily(
     name="Pendulum",
     specs=(
         ParamSpec("mass", 1.0, 0.01, 100.0, "kg", "mass of the pendulum", positive=True),
-        ParamSpec("length", 1.0, 0.05, 10.0, "m", "length of the pendulum", positive=True),
+        ParamSpec("pendulum_length", 1.0, 0.05, 10.0, "m", "length of the pendulum", positive=True),
         ParamSpec("gravity", 10.0, 0.0, 100.0, "m/s^2", "gravitational acceleration"),
     ),
     physics=pendulum_physics,
-    refused={"m": "use mass", "l": "use length", "g": "use gravity"},
+    refused={"m": "use mass", "l": "use pendulum_length", "g": "use gravity",
+             "length": "use pendulum_length (a result table's length column is the episode length)"},
 )
 
 CLASSIC_FAMILIES: dict[str, ParamFamily] = {f.name: f for f in (CARTPOLE, ACROBOT, PENDULUM)}
@@ -336,7 +337,7 @@ def _all_sets() -> dict[str, UncertaintySet]:
         *_rrls_sets("HalfCheetah", "friction_scale", (0.1, 4.0), [("torso", 0.1, 7.0), ("bthigh", 0.1, 3.0)])[1:],
         UncertaintySet("cartpole-2d", "CartPole", (("pole_length", 0.5, 2.0), ("pole_mass", 0.05, 0.5)),
                        "robustdrl: the paper's pole-length range x pole mass 0.5-5x nominal"),
-        UncertaintySet("pendulum-2d", "Pendulum", (("mass", 0.5, 2.0), ("length", 0.5, 2.0)),
+        UncertaintySet("pendulum-2d", "Pendulum", (("mass", 0.5, 2.0), ("pendulum_length", 0.5, 2.0)),
                        "robustdrl: pendulum mass x length, each 0.5-2x nominal (the paper's range)"),
         UncertaintySet("acrobot-2d", "Acrobot", (("link_length_1", 0.5, 2.0), ("link_mass_1", 0.5, 2.0)),
                        "robustdrl: the paper's link-length range x link 1 mass 0.5-2x nominal"),

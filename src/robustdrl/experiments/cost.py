@@ -41,7 +41,7 @@ class Projection:
             return (f"{self.cells} cells to run; no projected wall time: their per-step costs have not been "
                     f"measured (bench them, or add finished cells' costs to {COSTS_FILE})")
         known = self.cells - len(self.unknown)
-        text = f"projected wall time {format_duration(self.duration_s)} for {known} cells on {self.workers} workers"
+        text = f"projected wall time {format_duration(self.duration_s)} for {known} cells on {self.workers} worker{'s' if self.workers != 1 else ''}"
         if self.cores is not None and self.workers > self.cores:
             text += f" sharing {self.cores} cores"
         if self.unknown:

@@ -1,6 +1,6 @@
 # Pendulum-v1: the robust-RL field's methods beside the paper's penalty on a task every agent
 # learns to convergence: TQC with the std penalty (alpha = 0 is plain TQC), SAC, TD3, domain
-# randomisation over pendulum-2d (mass x length, each 0.5-2x), and the adversarial M2TD3 and RARL
+# randomisation over pendulum-2d (mass x pendulum_length, each 0.5-2x), and the adversarial M2TD3 and RARL
 # over the same set. Every agent on its library defaults; all on the fast path (JAX-native env).
 # Tested over pendulum mass 0.5-2.0 and on pendulum-2d's 10 x 10 grid (the field's protocol).
 # Run: robustdrl reproduce pendulum

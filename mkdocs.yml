@@ -78,6 +78,7 @@ nav:
       - Hopper report: results/hopper_report.md
       - Walker2d report: results/walker2d_report.md
       - HalfCheetah report: results/halfcheetah_report.md
+      - Pendulum report: results/pendulum_report.md
   - Pretrained models: pretrained.md
   - Benchmarks: benchmarks.md
   - API reference:

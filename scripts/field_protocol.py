@@ -5,6 +5,7 @@ baselines: each agent's seeds evaluated on a named set's grid, then the page's t
     python scripts/field_protocol.py hopper-2d --episodes 30 --workers 2
     python scripts/field_protocol.py hopper-2d --table-only     # tabulate what is there
     python scripts/field_protocol.py hopper-3d --search --seeds 0  # a worst-case search per agent
+    python scripts/field_protocol.py pendulum-2d                # the Pendulum study's own set grids
 
 Agents are ``pretrained:`` models where shipped, else the run folders of finished sweep cells
 (``results/<study>/cells/<id>`` with their model). Each (agent, seed) grid is one file,
@@ -21,6 +22,10 @@ the worst of a grid of the same budget beside it, both re-scored on fresh episod
 each under ``results/field_protocol/<set>/search/``, and a table of the fresh worst cases
 (``search.md`` there, ``docs/results/field_protocol/<set>_search.csv``). For a 3-D set this is the
 affordable form of the protocol: the 10 × 10 × 10 grid is 1000 points.
+
+The Pendulum study (``experiments/pendulum.yaml``) evaluates every cell on ``pendulum-2d`` itself
+(``evaluation.set``): for that set the grids are read from the sweep folder ``results/pendulum``
+(its cells' ``set_evaluation.csv``), every seed of every finished agent, and nothing is evaluated here.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from pathlib import Path
 import pandas as pd
 
 from robustdrl.envs.params import UNCERTAINTY_SETS
+from robustdrl.evaluation import with_risk_column
 from robustdrl.plots import plot_heatmap
 from robustdrl.pretrained import list_pretrained
 from robustdrl.protocol import (
@@ -50,6 +56,7 @@ from robustdrl.protocol import (
     seed_summary,
     summary_markdown,
 )
+from robustdrl.report import agent_label, read_sweep_results
 from robustdrl.runs import atomic_write_bytes, atomic_write_text
 from robustdrl.search import plan_budget, worst_case_search
 
@@ -81,12 +88,32 @@ AGENTS = {
         *[(f"TQC α = {a}", "", f"walker2d/tqc-a{a}-s{{s}}", f"walker2d-cpu/cells/Walker2d-v5__tqc__tqc-default__a{a}__both__s{{s}}")
           for a in (0, 2, 5)],
     ],
+    # The Pendulum study's agents (experiments/pendulum.yaml, 10 seeds), evaluated on the set by the sweep.
+    "Pendulum": [
+        (label, randomize, f"pendulum/{name}-s{{s}}", f"pendulum/cells/Pendulum-v1__{cell}__s{{s}}")
+        for label, randomize, name, cell in [
+            ("TD3", "", "td3", "td3__td3-default__a0__none"),
+            ("TD3 + DR", "pendulum-2d", "td3-dr", "td3__dr-pendulum-2d__a0__none"),
+            ("SAC", "", "sac", "sac__sac-default__a0__none"),
+            ("TQC α = 0", "", "tqc-a0", "tqc__tqc-default__a0__both"),
+            ("TQC α = 2", "", "tqc-a2", "tqc__tqc-default__a2__both"),
+            ("TQC α = 5", "", "tqc-a5", "tqc__tqc-default__a5__both"),
+            ("TQC α = 2 + DR", "pendulum-2d", "tqc-a2-dr", "tqc__dr-pendulum-2d__a2__both"),
+            ("M2TD3", "pendulum-2d", "m2td3", "m2td3__pendulum-2d__a0__none"),
+            ("RARL", "pendulum-2d", "rarl", "rarl__pendulum-2d__a0__none"),
+        ]
+    ],
     "HalfCheetah": [
         ("SAC", "", "halfcheetah/sac-s{s}", "halfcheetah-cpu/cells/HalfCheetah-v5__sac__sac-default__a0__none__s{s}"),
         *[(f"TQC α = {a}", "", f"halfcheetah/tqc-a{a}-s{{s}}",
            f"halfcheetah-cpu/cells/HalfCheetah-v5__tqc__tqc-default__a{a}__both__s{{s}}") for a in (0, 0.5, 2)],
     ],
 }
+
+
+# Sets whose grids a sweep evaluated itself (its experiment file's ``evaluation.set``): read from
+# that sweep folder's cells rather than evaluated here.
+SWEEP_SETS = {"pendulum-2d": ROOT / "results" / "pendulum"}
 
 
 def slug(label: str) -> str:
@@ -144,7 +171,21 @@ def evaluate_missing(set_name: str, episodes: int, workers: int, only: list[str]
               f"on {workers} worker(s); from {policy}", flush=True)
 
 
+def sweep_grids(folder: Path) -> pd.DataFrame:
+    """A sweep's own set evaluations (``set_results.csv``, rebuilt from its cells where behind),
+    each row labelled with its agent as the tables name it."""
+    read_sweep_results(folder)  # rebuilds the derived tables from the cells where they are behind
+    table = with_risk_column(pd.read_csv(folder / "set_results.csv", dtype={"algo": str, "penalize": str}))
+    table["randomize"] = table["randomize"].astype(object).fillna("").astype(str)
+    baselines = {str(a) for a, g in table.groupby("algo") if not (g["alpha"] > 0).any()}
+    table.insert(0, "agent", [agent_label(*key, baselines) for key in
+                              table[["algo", "alpha", "risk", "penalize", "randomize"]].itertuples(index=False)])
+    return table
+
+
 def read_grids(set_name: str) -> pd.DataFrame:
+    if set_name in SWEEP_SETS:
+        return sweep_grids(SWEEP_SETS[set_name])
     files = sorted((OUT / set_name).glob("*.csv.gz"))
     if not files:
         raise SystemExit(f"no grids under {OUT / set_name} yet")
@@ -286,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
             search_missing(args.set_name, args.budget, args.seeds, args.only)
         print(search_table(args.set_name))
         return 0
-    if not args.table_only:
+    if not args.table_only and args.set_name not in SWEEP_SETS:
         evaluate_missing(args.set_name, args.episodes, args.workers, args.only)
     summary, reference = tabulate(args.set_name, args.reference)
     print(markdown(summary, read_grids(args.set_name), reference))

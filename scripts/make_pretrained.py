@@ -8,7 +8,8 @@ reload it exactly as users will (checksum included), and measure its nominal ret
 ``--episodes`` Gymnasium episodes (episode i uses seed i). The index records that figure with a 95%
 percentile-bootstrap CI, beside the sweep's own nominal figure (JAX-native env, other initial
 states). A cell whose folder holds no trained model (the committed studies keep only their
-tables) keeps the model and index entry already shipped under its name. The sweep's robustness
+tables) keeps the model and index entry already shipped under its name, and so does a shipped
+model of the experiment with no complete cell in the sweep (remove one by hand). The sweep's robustness
 rows of every model go to ``EXPERIMENT/robustness.csv.gz`` (for ``robustdrl plot pretrained:NAME``). Finally prints the
 table of nominal returns in docs/pretrained.md.
 """
@@ -126,8 +127,9 @@ def main(argv: list[str] | None = None) -> int:
             runs.atomic_write_json(index_path, index)
             robustness.append(table.assign(model=name))
             print(f"{experiment}/{name}: {returns.mean():.1f} [{low:.1f}, {high:.1f}]  (sweep: {sweep_mean})", flush=True)
-        index["models"] = {k: v for k, v in index["models"].items() if not k.startswith(experiment + "/") or k in visited}
-        runs.atomic_write_json(index_path, index)
+        for key in sorted(set(shipped_before) - visited):  # shipped models with no complete cell here stay
+            robustness.append(shipped_rows[shipped_rows["model"] == key.split("/", 1)[1]])
+            print(f"{key}: kept the shipped model (no complete cell of it in {sweep})", flush=True)
         if robustness:
             rows = pd.concat(robustness, ignore_index=True)
             runs.atomic_write_bytes(folder / ROBUSTNESS_FILE, gzip.compress(rows.to_csv(index=False).encode(), mtime=0))

@@ -68,20 +68,32 @@ SEARCH_BUDGET = 1000  # episodes per (agent, seed): 10 per candidate, 50 fresh o
 SEARCH_EPISODES = 10
 SEARCH_FRESH = 50
 
+# The field's table of agents: (label, trained over the set, shipped model name, the middle of
+# its sweep cell id, with {set} the set's name).
+FIELD_AGENTS = [
+    ("TD3", False, "td3", "td3__td3-default__a0__none"),
+    ("TD3 + DR", True, "td3-dr", "td3__dr-{set}__a0__none"),
+    ("SAC", False, "sac", "sac__sac-default__a0__none"),
+    ("TQC α = 0", False, "tqc-a0", "tqc__tqc-default__a0__both"),
+    ("TQC α = 2", False, "tqc-a2", "tqc__tqc-default__a2__both"),
+    ("TQC α = 5", False, "tqc-a5", "tqc__tqc-default__a5__both"),
+    ("TQC α = 2 + DR", True, "tqc-a2-dr", "tqc__dr-{set}__a2__both"),
+    ("M2TD3", True, "m2td3", "m2td3__{set}__a0__none"),
+    ("RARL", True, "rarl", "rarl__{set}__a0__none"),
+]
+
+
+def field_agents(experiment: str, sweep: str, env_id: str, set_name: str) -> list[tuple[str, str, str, str]]:
+    """:data:`FIELD_AGENTS` as :data:`AGENTS` rows for one study: its shipped models
+    ``EXPERIMENT/NAME-s{s}`` and its cells ``results/SWEEP/cells/ENV__...__s{s}``."""
+    return [(label, set_name if over_set else "", f"{experiment}/{name}-s{{s}}",
+             f"{sweep}/cells/{env_id}__{cell.format(set=set_name)}__s{{s}}")
+            for label, over_set, name, cell in FIELD_AGENTS]
+
+
 # (agent label, randomisation shown in the figures, pretrained name pattern, sweep cell id pattern); {s} is the seed.
 AGENTS = {
-    "Hopper": [
-        ("TD3", "", "hopper/td3-s{s}", "hopper-cpu/cells/Hopper-v5__td3__td3-default__a0__none__s{s}"),
-        ("TD3 + DR", "hopper-2d", "hopper/td3-dr-s{s}", "hopper-cpu/cells/Hopper-v5__td3__dr-hopper-2d__a0__none__s{s}"),
-        ("SAC", "", "hopper/sac-s{s}", "hopper-cpu/cells/Hopper-v5__sac__sac-default__a0__none__s{s}"),
-        ("TQC α = 0", "", "hopper/tqc-a0-s{s}", "hopper-cpu/cells/Hopper-v5__tqc__tqc-default__a0__both__s{s}"),
-        ("TQC α = 2", "", "hopper/tqc-a2-s{s}", "hopper-cpu/cells/Hopper-v5__tqc__tqc-default__a2__both__s{s}"),
-        ("TQC α = 5", "", "hopper/tqc-a5-s{s}", "hopper-cpu/cells/Hopper-v5__tqc__tqc-default__a5__both__s{s}"),
-        ("TQC α = 2 + DR", "hopper-2d", "hopper/tqc-a2-dr-s{s}",
-         "hopper-cpu/cells/Hopper-v5__tqc__dr-hopper-2d__a2__both__s{s}"),
-        ("M2TD3", "hopper-2d", "hopper/m2td3-s{s}", "hopper-cpu/cells/Hopper-v5__m2td3__hopper-2d__a0__none__s{s}"),
-        ("RARL", "hopper-2d", "hopper/rarl-s{s}", "hopper-cpu/cells/Hopper-v5__rarl__hopper-2d__a0__none__s{s}"),
-    ],
+    "Hopper": field_agents("hopper", "hopper-cpu", "Hopper-v5", "hopper-2d"),
     # The shipped Walker2d and HalfCheetah agents (trained at nominal physics) on those envs' sets.
     "Walker2d": [
         ("SAC", "", "walker2d/sac-s{s}", "walker2d-cpu/cells/Walker2d-v5__sac__sac-default__a0__none__s{s}"),
@@ -89,20 +101,7 @@ AGENTS = {
           for a in (0, 2, 5)],
     ],
     # The Pendulum study's agents (experiments/pendulum.yaml, 10 seeds), evaluated on the set by the sweep.
-    "Pendulum": [
-        (label, randomize, f"pendulum/{name}-s{{s}}", f"pendulum/cells/Pendulum-v1__{cell}__s{{s}}")
-        for label, randomize, name, cell in [
-            ("TD3", "", "td3", "td3__td3-default__a0__none"),
-            ("TD3 + DR", "pendulum-2d", "td3-dr", "td3__dr-pendulum-2d__a0__none"),
-            ("SAC", "", "sac", "sac__sac-default__a0__none"),
-            ("TQC α = 0", "", "tqc-a0", "tqc__tqc-default__a0__both"),
-            ("TQC α = 2", "", "tqc-a2", "tqc__tqc-default__a2__both"),
-            ("TQC α = 5", "", "tqc-a5", "tqc__tqc-default__a5__both"),
-            ("TQC α = 2 + DR", "pendulum-2d", "tqc-a2-dr", "tqc__dr-pendulum-2d__a2__both"),
-            ("M2TD3", "pendulum-2d", "m2td3", "m2td3__pendulum-2d__a0__none"),
-            ("RARL", "pendulum-2d", "rarl", "rarl__pendulum-2d__a0__none"),
-        ]
-    ],
+    "Pendulum": field_agents("pendulum", "pendulum", "Pendulum-v1", "pendulum-2d"),
     "HalfCheetah": [
         ("SAC", "", "halfcheetah/sac-s{s}", "halfcheetah-cpu/cells/HalfCheetah-v5__sac__sac-default__a0__none__s{s}"),
         *[(f"TQC α = {a}", "", f"halfcheetah/tqc-a{a}-s{{s}}",

@@ -80,3 +80,20 @@ def test_the_grid_split_between_processes_gives_the_same_episodes(tmp_path):
         evaluate_on_set(str(tmp_path / "run"), "cartpole-2d", workers=0)
     with pytest.raises(InvalidInputError, match="hopper-2d"):
         evaluate_on_set(str(tmp_path / "run"), "hopper-2d")
+
+
+def test_the_table_says_where_the_normalised_scores_unit_is_within_noise():
+    from robustdrl.protocol import summary_markdown, unresolved_scales
+
+    summary = pd.DataFrame({"agent": ["TD3", "M2TD3"], "seeds": [3, 3],
+                            "worst": [100.0, 300.0], "worst_ci_low": [90.0, 280.0], "worst_ci_high": [110.0, 320.0],
+                            "average": [500.0, 520.0], "average_ci_low": [400.0, 450.0],
+                            "average_ci_high": [600.0, 650.0]})
+    scored = normalized_table(summary, "TD3", "M2TD3")
+    assert unresolved_scales(scored, "TD3", "M2TD3") == ["average"]
+    text = "\n".join(summary_markdown(scored, "M2TD3", 10, 30))
+    assert "| M2TD3 | 3 | 300.0 [280.0, 320.0] | 520.0 [450.0, 650.0] | 1.00 | 1.00 |" in text
+    assert "CIs overlap on the average:" in text and "worst case and" not in text
+    apart = scored.assign(average_ci_low=[400.0, 610.0], average_ci_high=[600.0, 700.0])
+    assert unresolved_scales(apart, "TD3", "M2TD3") == []
+    assert "overlap" not in "\n".join(summary_markdown(apart, "M2TD3", 10, 30))

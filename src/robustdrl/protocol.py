@@ -162,9 +162,30 @@ def summary_markdown(summary: pd.DataFrame, reference: str | None, points: int, 
             cells += [f"{row['worst_normalized']:.2f}", f"{row['average_normalized']:.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
     scores = (f"; normalised as (v − v_{baseline}) / |v_{reference} − v_{baseline}| on the IQMs" if normalized else "")
-    return [*lines, "", f"IQM over seeds [95% bootstrap CI over seeds]; {points} points per dimension, {episodes} "
-            f"episodes per point{scores}."]
+    note = (f"IQM over seeds [95% bootstrap CI over seeds]; {points} points per dimension, {episodes} "
+            f"episodes per point{scores}.")
+    unresolved = unresolved_scales(summary, baseline, reference, agent=agent) if normalized else []
+    if unresolved:
+        note += (f" {reference}'s and {baseline}'s CIs overlap on the {' and the '.join(unresolved)}: "
+                 "there the normalised scores' unit is not resolved from zero.")
+    return [*lines, "", note]
+
+
+def unresolved_scales(summary: pd.DataFrame, baseline: str, reference: str,
+                      columns: Sequence[str] = ("worst", "average"), agent: str = "agent") -> list[str]:
+    """The statistics ("worst case", "average") on which ``baseline``'s and ``reference``'s CIs
+    overlap: the normalised score's unit, |v_reference − v_baseline|, is then within noise."""
+    index = summary.set_index(agent)
+    names = {"worst": "worst case", "average": "average"}
+    overlapping = []
+    for column in columns:
+        low = max(index.loc[baseline, f"{column}_ci_low"], index.loc[reference, f"{column}_ci_low"])
+        high = min(index.loc[baseline, f"{column}_ci_high"], index.loc[reference, f"{column}_ci_high"])
+        if not (low > high):  # NaN (one seed) counts as unresolved too
+            overlapping.append(names.get(column, column))
+    return overlapping
 
 
 __all__ = ["FIELD_EPISODES", "FIELD_POINTS", "ci_text", "evaluate_on_set", "grid_scores", "normalized_score",
-           "normalized_table", "protocol_grid", "protocol_summary", "seed_summary", "summary_markdown"]
+           "normalized_table", "protocol_grid", "protocol_summary", "seed_summary", "summary_markdown",
+           "unresolved_scales"]

@@ -216,3 +216,20 @@ def test_rarl_fast_path_updates_each_player_in_its_turns():
     assert int(np.asarray(result.states.adversary.n_updates)[0]) == 400
     with pytest.raises(InvalidInputError, match="continuous"):
         train_many("rarl", "CartPole-v1", total_timesteps=60, uncertainty="cartpole-2d")
+
+
+def test_chunked_runs_hold_only_their_curves(monkeypatch):
+    # A chunk's curve output is padded to the longest segment; each stored piece must be a copy of
+    # its phases, or a long run would keep every chunk's padded output (gigabytes over hours).
+    import robustdrl.fastpath as fastpath
+
+    kept = []
+    joined = fastpath._joined
+    monkeypatch.setattr(fastpath, "CHUNK_AGENT_STEPS", 1)
+    monkeypatch.setattr(fastpath, "CHUNK_SECONDS", 0.0)
+    monkeypatch.setattr(fastpath, "_joined", lambda curves: kept.extend(curves) or joined(curves))
+    result = train_many("qrdqn", "CartPole-v1", "cartpole", seeds=[0], alphas=[0.0], total_timesteps=640,
+                        **{**TINY, "train_freq": 32})
+    pieces = [column for curve in kept for column in jax.tree.leaves(curve)]
+    assert len(kept) > 3 and all(piece.base is None for piece in pieces)
+    assert sum(piece.shape[1] for piece in jax.tree.leaves([c[0] for c in kept])) == result.curve_returns.shape[1]

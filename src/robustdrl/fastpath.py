@@ -441,7 +441,8 @@ def _run_in_chunks(program: RunProgram, inputs: tuple, physics: Any, groups: lis
             carry, curve = jax.block_until_ready(run_chunk(*args))
             sizer.observe(hi - lo, time.perf_counter() - began)
             # Sliced on the host: a device slice of each new length would compile an op of its own.
-            curves.append(jax.tree.map(lambda column, n=hi - lo: np.asarray(column)[:, :n], curve))
+            # Copied: a view would keep the chunk's whole padded output alive, chunk after chunk.
+            curves.append(jax.tree.map(lambda column, n=hi - lo: np.asarray(column)[:, :n].copy(), curve))
             if bar is not None:
                 bar.n = index * per_group + int(program.steps[hi - 1])
                 bar.refresh()

@@ -56,7 +56,7 @@ from robustdrl.protocol import (
     seed_summary,
     summary_markdown,
 )
-from robustdrl.report import agent_label, read_sweep_results
+from robustdrl.report import label_agents, read_sweep_results
 from robustdrl.runs import atomic_write_bytes, atomic_write_text
 from robustdrl.search import plan_budget, worst_case_search
 
@@ -176,9 +176,7 @@ def sweep_grids(folder: Path) -> pd.DataFrame:
     read_sweep_results(folder)  # rebuilds the derived tables from the cells where they are behind
     table = with_risk_column(pd.read_csv(folder / "set_results.csv", dtype={"algo": str, "penalize": str}))
     table["randomize"] = table["randomize"].astype(object).fillna("").astype(str)
-    baselines = {str(a) for a, g in table.groupby("algo") if not (g["alpha"] > 0).any()}
-    table.insert(0, "agent", [agent_label(*key, baselines) for key in
-                              table[["algo", "alpha", "risk", "penalize", "randomize"]].itertuples(index=False)])
+    table.insert(0, "agent", label_agents(table))
     return table
 
 

@@ -230,8 +230,7 @@ def test_the_field_protocol_section_on_a_constructed_set_table(tmp_path):
                                  "randomize": randomize, "seed": seed, "param": "mass,pendulum_length", "mass": x,
                                  "pendulum_length": y, "episode": episode, "return": base + offset + noise})
     pd.DataFrame(rows).to_csv(tmp_path / "set_results.csv", index=False)
-    baselines = {"td3", "m2td3", "sac"}
-    summary, lines = set_protocol(tmp_path, baselines)
+    summary, lines = set_protocol(tmp_path)
     table = summary.set_index("agent")
     assert list(table.index) == ["M2TD3", "SAC", "TD3", "TQC α = 2 + DR"]
     np.testing.assert_allclose(table["worst"], [300.0, 50.0, 100.0, 240.0])
@@ -243,6 +242,6 @@ def test_the_field_protocol_section_on_a_constructed_set_table(tmp_path):
     assert "2 points per dimension, 2 episodes per point" in text and "mass=0.5:2 pendulum_length=0.5:2" in text
     # Without M2TD3 (and without TD3 + DR) there is nothing to normalise against.
     pd.DataFrame([r for r in rows if r["algo"] != "m2td3"]).to_csv(tmp_path / "set_results.csv", index=False)
-    summary, lines = set_protocol(tmp_path, baselines)
+    summary, lines = set_protocol(tmp_path)
     assert "worst_normalized" not in summary and "normalised" not in "\n".join(lines)
     assert agent_label("qrdqn", 1.0, "mean_std", "test", "", set()) == "QR-DQN α = 1 (penalize test)"

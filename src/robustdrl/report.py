@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from robustdrl.agents.base import agent_class
 from robustdrl.envs.params import nominal_value
 from robustdrl.errors import InvalidInputError
 from robustdrl.evaluation import coordinate_columns, with_risk_column
@@ -400,7 +401,15 @@ def agent_label(algo: str, alpha: float, risk: str, penalize: str, randomize: st
     return label + (" + DR" if randomize else "")
 
 
-def set_protocol(results_dir: Path, baselines: set[str]) -> tuple[pd.DataFrame, list[str]] | None:
+def label_agents(table: pd.DataFrame) -> list[str]:
+    """Each row's agent as :func:`agent_label` names it, α shown for the algorithms with a
+    distributional critic (TQC at α = 0 is "TQC α = 0", whatever else the table holds)."""
+    alpha_free = {str(a) for a in table["algo"].unique() if not agent_class(str(a)).uses_risk}
+    return [agent_label(*key, alpha_free) for key in
+            table[["algo", "alpha", "risk", "penalize", "randomize"]].itertuples(index=False)]
+
+
+def set_protocol(results_dir: Path) -> tuple[pd.DataFrame, list[str]] | None:
     """The field's protocol (:mod:`robustdrl.protocol`) over set_results.csv: per env and agent, the
     worst case and average over the set's grid, IQM [95% CI] over seeds, normalised against TD3
     (fixed physics) and M2TD3 where both are there. The summary rows and the report's section."""
@@ -410,8 +419,7 @@ def set_protocol(results_dir: Path, baselines: set[str]) -> tuple[pd.DataFrame, 
     table = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str})))
     if table.empty:
         return None
-    table["agent"] = [agent_label(*key, baselines) for key in
-                      table[["algo", "alpha", "risk", "penalize", "randomize"]].itertuples(index=False)]
+    table["agent"] = label_agents(table)
     coords = coordinate_columns(table)
     training = sorted(set(table.loc[table["randomize"] != "", "randomize"]))
     lines = ["## The field's protocol over the uncertainty set", "",
@@ -685,7 +693,7 @@ def make_report(results_dir: str | os.PathLike, out_dir: str | os.PathLike | Non
     if _set_heatmap(results_dir, baselines, out / "set_heatmap"):
         figures["Mean return over the uncertainty set"] = "set_heatmap.png"
 
-    on_set = set_protocol(results_dir, baselines)
+    on_set = set_protocol(results_dir)
     if on_set is not None:
         atomic_write_text(out / "set_summary.csv", on_set[0].to_csv(index=False, float_format="%.6g"))
     atomic_write_text(out / "per_seed.csv", seeds.to_csv(index=False))

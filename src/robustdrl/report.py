@@ -368,7 +368,7 @@ def _set_heatmap(results_dir: Path, baselines: set[str], stem: Path) -> list[Pat
     path = results_dir / "set_results.csv"
     if not path.is_file():
         return []
-    table = pd.read_csv(path, dtype={"algo": str, "penalize": str})
+    table = pd.read_csv(path, dtype={"algo": str, "penalize": str, "randomize": str})
     coords = coordinate_columns(table)
     if len(coords) != 2 or table.empty:
         return []
@@ -382,7 +382,7 @@ def _set_grid_worst(results_dir: Path) -> pd.DataFrame | None:
     path = results_dir / "set_results.csv"
     if not path.is_file():
         return None
-    table = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str})))
+    table = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str, "randomize": str})))
     means = table.groupby([*AGENT_KEYS, "seed", *coordinate_columns(table)], dropna=False)["return"].mean()
     return means.groupby([*AGENT_KEYS, "seed"], dropna=False).min().reset_index(name="set_grid_worst")
 
@@ -416,7 +416,7 @@ def set_protocol(results_dir: Path) -> tuple[pd.DataFrame, list[str]] | None:
     path = results_dir / "set_results.csv"
     if not path.is_file():
         return None
-    table = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str})))
+    table = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str, "randomize": str})))
     if table.empty:
         return None
     table["agent"] = label_agents(table)
@@ -442,7 +442,7 @@ def search_lines(results_dir: Path) -> list[str]:
     if not path.is_file():
         return []
 
-    search = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str})))
+    search = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str, "randomize": str})))
     grid = _set_grid_worst(results_dir)
     if grid is not None:
         search = search.merge(grid, on=[*AGENT_KEYS, "seed"], how="left")

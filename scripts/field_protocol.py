@@ -43,7 +43,6 @@ from pathlib import Path
 import pandas as pd
 
 from robustdrl.envs.params import UNCERTAINTY_SETS
-from robustdrl.evaluation import with_risk_column
 from robustdrl.plots import plot_heatmap
 from robustdrl.pretrained import list_pretrained
 from robustdrl.protocol import (
@@ -56,7 +55,7 @@ from robustdrl.protocol import (
     seed_summary,
     summary_markdown,
 )
-from robustdrl.report import label_agents, read_sweep_results
+from robustdrl.report import label_agents, read_set_results, read_sweep_results
 from robustdrl.runs import atomic_write_bytes, atomic_write_text
 from robustdrl.search import plan_budget, worst_case_search
 
@@ -174,8 +173,7 @@ def sweep_grids(folder: Path) -> pd.DataFrame:
     """A sweep's own set evaluations (``set_results.csv``, rebuilt from its cells where behind),
     each row labelled with its agent as the tables name it."""
     read_sweep_results(folder)  # rebuilds the derived tables from the cells where they are behind
-    table = with_risk_column(pd.read_csv(folder / "set_results.csv", dtype={"algo": str, "penalize": str}))
-    table["randomize"] = table["randomize"].astype(object).fillna("").astype(str)
+    table = read_set_results(folder)
     table.insert(0, "agent", label_agents(table))
     return table
 

@@ -376,19 +376,26 @@ def _set_heatmap(results_dir: Path, baselines: set[str], stem: Path) -> list[Pat
     return [plot_heatmap(table, stem.with_suffix(ext), *coords) for ext in (".png", ".pdf")]
 
 
-def _set_grid_worst(results_dir: Path) -> pd.DataFrame | None:
-    """Per agent and seed: the worst mean over the set's grid (in-sample)."""
-
+def read_set_results(results_dir: Path) -> pd.DataFrame | None:
+    """set_results.csv with its ``risk``, ``penalize`` and ``randomize`` columns filled (None without one)."""
     path = results_dir / "set_results.csv"
     if not path.is_file():
         return None
-    table = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str, "randomize": str})))
+    return _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str, "randomize": str})))
+
+
+def _set_grid_worst(results_dir: Path) -> pd.DataFrame | None:
+    """Per agent and seed: the worst mean over the set's grid (in-sample)."""
+
+    table = read_set_results(results_dir)
+    if table is None:
+        return None
     means = table.groupby([*AGENT_KEYS, "seed", *coordinate_columns(table)], dropna=False)["return"].mean()
     return means.groupby([*AGENT_KEYS, "seed"], dropna=False).min().reset_index(name="set_grid_worst")
 
 
 # Display names of the algorithms in the field's tables.
-ALGO_NAMES = {"qrdqn": "QR-DQN", "m2td3": "M2TD3", "rarl": "RARL"}
+ALGO_NAMES = {"qrdqn": "QR-DQN"}  # the others: upper case
 
 
 def agent_label(algo: str, alpha: float, risk: str, penalize: str, randomize: str, baselines: set[str]) -> str:
@@ -413,11 +420,8 @@ def set_protocol(results_dir: Path) -> tuple[pd.DataFrame, list[str]] | None:
     """The field's protocol (:mod:`robustdrl.protocol`) over set_results.csv: per env and agent, the
     worst case and average over the set's grid, IQM [95% CI] over seeds, normalised against TD3
     (fixed physics) and M2TD3 where both are there. The summary rows and the report's section."""
-    path = results_dir / "set_results.csv"
-    if not path.is_file():
-        return None
-    table = _with_agent_keys(with_risk_column(pd.read_csv(path, dtype={"algo": str, "penalize": str, "randomize": str})))
-    if table.empty:
+    table = read_set_results(results_dir)
+    if table is None or table.empty:
         return None
     table["agent"] = label_agents(table)
     coords = coordinate_columns(table)

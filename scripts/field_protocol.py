@@ -112,6 +112,10 @@ AGENTS = {
 # Sets whose grids a sweep evaluated itself (its experiment file's ``evaluation.set``): read from
 # that sweep folder's cells rather than evaluated here.
 SWEEP_SETS = {"pendulum-2d": ROOT / "results" / "pendulum"}
+# A controller that knows the physics at every point (scripts/pendulum_optimum.py): the heatmap's
+# last panel where its grid has been computed.
+OPTIMUM_GRIDS = {"pendulum-2d": DOCS / "pendulum-2d_optimum.csv"}
+OPTIMUM_LABEL = "optimal control, physics known"
 
 
 def slug(label: str) -> str:
@@ -205,8 +209,18 @@ def tabulate(set_name: str, reference: str | None) -> tuple[pd.DataFrame, str | 
         heat = grids.copy()
         heat["algo"] = heat["agent"]  # one panel per agent, titled by its label
         heat["alpha"] = float("nan")
+        if OPTIMUM_GRIDS.get(set_name, Path("-")).is_file():
+            heat = pd.concat([heat, optimum_panel(heat, OPTIMUM_GRIDS[set_name])], ignore_index=True)
         plot_heatmap(heat, DOCS / f"{set_name}_heatmap.png", coords[0], coords[1])
     return summary, reference
+
+
+def optimum_panel(heat: pd.DataFrame, path: Path) -> pd.DataFrame:
+    """The optimum's mean return per point as heatmap rows, titled :data:`OPTIMUM_LABEL`."""
+    optimum = pd.read_csv(path).rename(columns={"mean_return": "return"})
+    template = heat.iloc[0]
+    return optimum.assign(env=template["env"], param=template["param"], algo=OPTIMUM_LABEL, alpha=float("nan"), risk=template.get("risk"),
+                          penalize=template["penalize"], randomize="", seed=0, episode=0)
 
 
 def markdown(summary: pd.DataFrame, grids: pd.DataFrame, reference: str | None) -> str:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import textwrap
 import zlib
 from collections.abc import Iterable
 from pathlib import Path
@@ -293,7 +294,9 @@ def heatmap_figure(table: pd.DataFrame, x: str, y: str, fixed: dict[str, float] 
         if None not in star:
             ax.plot([star[0]], [star[1]], marker="*", markersize=16, color="white", markeredgecolor="black",
                     linestyle="none", label="training point")
-        ax.set_title(f"{key[0]}: {_curve_label(key[1], key[2], key[4], key[3], key[5])}", fontsize="medium")
+        # Wrapped: a randomised agent's label names its ranges and would run into the next panel.
+        ax.set_title(textwrap.fill(f"{key[0]}: {_curve_label(key[1], key[2], key[4], key[3], key[5])}", 44),
+                     fontsize="medium")
         ax.set_xlabel(x)
         ax.set_ylabel(y)
     fig.colorbar(mesh, ax=axes[:len(panels)].tolist(), label="mean return")

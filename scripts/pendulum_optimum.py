@@ -6,7 +6,7 @@
     python scripts/pendulum_optimum.py --mass 2.0 --pendulum-length 0.5
 
 At every physics point, policy iteration on Pendulum-v1's own dynamics (the JAX-native env's
-constants: dt 0.05 s, torque within ±2, angular speed clipped to ±8 rad/s) over a grid of angle ×
+transition: dt 0.05 s, torque within ±2, angular speed clipped to ±8 rad/s) over a grid of angle ×
 angular speed × torque, with bilinear interpolation of the value between grid states and discount
 0.99. The controller then acts greedily on that value from the exact state (a one-step lookahead
 over the torque grid) and is evaluated like any policy
@@ -25,30 +25,34 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+import jax
 import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from robustdrl.envs.native import PENDULUM_DT, PENDULUM_MAX_SPEED, PENDULUM_MAX_TORQUE
+from robustdrl.envs.native import PENDULUM_MAX_SPEED, PENDULUM_MAX_TORQUE, make_native, pendulum_dynamics
 from robustdrl.envs.params import get_uncertainty_set
 from robustdrl.evaluation import evaluate_robustness
 from robustdrl.runs import atomic_write_csv
 from robustdrl.tables import grid_points
 
-GRAVITY = 10.0  # Pendulum-v1's default g
 OUT = Path("docs/results/field_protocol/pendulum-2d_optimum.csv")
+# The native env's own transition, over a flat batch of states and torques.
+_TRANSITIONS = jax.jit(jax.vmap(pendulum_dynamics, in_axes=(0, 0, None)))
 
 
-def step(theta: np.ndarray, speed: np.ndarray, torque: np.ndarray, mass: float, length: float
+def step(theta: np.ndarray, speed: np.ndarray, torque: np.ndarray, physics: dict[str, Any]
          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pendulum-v1's transition (``robustdrl.envs.native.pendulum_dynamics``) in NumPy:
-    the next angle, the next angular speed and the reward."""
-    wrapped = ((theta + math.pi) % (2 * math.pi)) - math.pi
-    reward = -(wrapped**2 + 0.1 * speed**2 + 0.001 * torque**2)
-    accel = 3 * GRAVITY / (2 * length) * np.sin(theta) + 3.0 / (mass * length**2) * torque
-    next_speed = np.clip(speed + accel * PENDULUM_DT, -PENDULUM_MAX_SPEED, PENDULUM_MAX_SPEED)
-    return theta + next_speed * PENDULUM_DT, next_speed, reward
+    """Pendulum-v1's transition (:func:`robustdrl.envs.native.pendulum_dynamics`) over broadcast
+    arrays of angles, angular speeds and torques: the next angle, the next speed and the reward."""
+    theta, speed, torque = np.broadcast_arrays(theta, speed, torque)
+    states = np.stack([theta.ravel(), speed.ravel()], -1).astype(np.float32)
+    next_states, rewards, _ = _TRANSITIONS(states, torque.reshape(-1, 1).astype(np.float32), physics)
+    next_states = np.asarray(next_states, np.float64)
+    return (next_states[:, 0].reshape(theta.shape), next_states[:, 1].reshape(theta.shape),
+            np.asarray(rewards, np.float64).reshape(theta.shape))
 
 
 class StateGrid:
@@ -82,13 +86,13 @@ class StateGrid:
         return (values[index] * weight).sum(-1)
 
 
-def policy_iteration(mass: float, length: float, grid: StateGrid, torques: np.ndarray, gamma: float,
+def policy_iteration(physics: dict[str, Any], grid: StateGrid, torques: np.ndarray, gamma: float,
                      max_rounds: int = 200) -> np.ndarray:
     """The optimal discounted value on the grid's nodes (flat, angle-major): Howard's policy
     iteration, each policy's value solved exactly on the interpolated (sparse) transition matrix,
     until the greedy policy no longer changes."""
     theta, speed, torque = np.meshgrid(grid.angles, grid.speeds, torques, indexing="ij")
-    next_theta, next_speed, reward = step(theta, speed, torque, mass, length)
+    next_theta, next_speed, reward = step(theta, speed, torque, physics)
     index, weight = grid.neighbours(next_theta, next_speed)
     index, weight, reward = (x.reshape(grid.size, len(torques), *x.shape[3:]) for x in (index, weight, reward))
     states = np.arange(grid.size)
@@ -108,7 +112,7 @@ def policy_iteration(mass: float, length: float, grid: StateGrid, torques: np.nd
     return values
 
 
-def greedy_controller(values: np.ndarray, mass: float, length: float, grid: StateGrid, torques: np.ndarray,
+def greedy_controller(values: np.ndarray, physics: dict[str, Any], grid: StateGrid, torques: np.ndarray,
                       gamma: float) -> Callable[[np.ndarray], np.ndarray]:
     """An observation (cos θ, sin θ, θ̇) → its torque, shape (1,), the best one-step lookahead on
     ``values`` (a batch of observations gives a batch of torques)."""
@@ -117,7 +121,7 @@ def greedy_controller(values: np.ndarray, mass: float, length: float, grid: Stat
         obs = np.asarray(observation, np.float64).reshape(-1, 3)
         theta = np.arctan2(obs[:, 1], obs[:, 0])[:, None]
         speed = obs[:, 2][:, None]
-        next_theta, next_speed, reward = step(theta, speed, torques[None, :], mass, length)
+        next_theta, next_speed, reward = step(theta, speed, torques[None, :], physics)
         score = reward + gamma * grid.interpolate(values, next_theta, next_speed)
         action = torques[score.argmax(-1)][:, None].astype(np.float32)
         return action[0] if np.ndim(observation) == 1 else action
@@ -128,8 +132,9 @@ def greedy_controller(values: np.ndarray, mass: float, length: float, grid: Stat
 def optimum_at(mass: float, length: float, args: argparse.Namespace) -> float:
     grid = StateGrid(args.angles, args.speeds)
     torques = np.linspace(-PENDULUM_MAX_TORQUE, PENDULUM_MAX_TORQUE, args.torques)
-    values = policy_iteration(mass, length, grid, torques, args.gamma)
-    controller = greedy_controller(values, mass, length, grid, torques, args.gamma)
+    physics = make_native("Pendulum-v1").physics(mass=mass, pendulum_length=length)
+    values = policy_iteration(physics, grid, torques, args.gamma)
+    controller = greedy_controller(values, physics, grid, torques, args.gamma)
     table = evaluate_robustness(controller, "Pendulum-v1", {"mass": [mass], "pendulum_length": [length]},
                                 episodes=args.episodes, seed=0)
     return float(table["return"].mean())

@@ -5,10 +5,12 @@ Stable-Baselines3's TD3 (and with ``--sbx DIR`` SBX's) at ``td3-default``'s sett
     python bench/adversarial_cost.py --steps 3000 --repeats 3
     python bench/adversarial_cost.py --peer --sbx /tmp/sbxenv/lib/python3.11/site-packages
 
-Each agent trains ``--steps`` env steps past ``learning_starts`` (set to 500 for all, so that every
-measured step includes its update); the time is that of the steps after the first training phase
-(compilation excluded), by the wall clock around a second learn call. Prints the median over ``--repeats``
-runs per agent, in ms per env step (env step, behaviour action and update), and the ratios to TD3.
+Each agent trains ``WARMUP + --steps`` env steps in one learn call, learning starts 500 for all (so
+that every timed step includes its update); a clock on the env's step times the ``--steps`` steps
+after the first ``WARMUP`` = 600 (learning starts and the first training phases, compilation
+included, stay out). One learn call, since a later one grows the replay buffer and so recompiles
+the training phase. Prints the median over ``--repeats`` runs per agent, in ms per env step (env
+step, behaviour action and update), and the ratios to TD3.
 
 A peer runs in a child process of its own (torch with ``--threads`` threads for SB3); ``--sbx`` is
 put first on the SBX child's PYTHONPATH, since SBX 0.28 needs an older JAX (see
@@ -25,6 +27,7 @@ import statistics
 import subprocess
 import sys
 import time
+from typing import Any
 
 AGENTS = {
     "td3": ("td3-default", {}),
@@ -34,16 +37,36 @@ AGENTS = {
 
 
 LEARNING_STARTS = 500
+WARMUP = 600  # learning starts, then every function compiled
+
+
+def clocked(env: Any, times: list[float]) -> Any:
+    """``env`` with the time after each of its steps appended to ``times``."""
+    step = env.step
+
+    def timed(action: Any) -> Any:
+        out = step(action)
+        times.append(time.perf_counter())
+        return out
+
+    env.step = timed
+    return env
+
+
+def ms_after_warmup(times: list[float], steps: int) -> float:
+    assert len(times) == WARMUP + steps, (len(times), WARMUP + steps)
+    return 1000 * (times[-1] - times[WARMUP - 1]) / steps
 
 
 def ms_per_step(algo: str, config: str, overrides: dict, steps: int, seed: int) -> float:
     from robustdrl.agents.base import agent_class
+    from robustdrl.envs import make_env
 
-    agent = agent_class(algo)("Hopper-v5", config=config, seed=seed, learning_starts=LEARNING_STARTS, **overrides)
-    agent.learn(600)  # learning starts, every function compiled
-    started = time.perf_counter()
-    agent.learn(steps)
-    return 1000 * (time.perf_counter() - started) / steps
+    times: list[float] = []
+    env = clocked(make_env("Hopper-v5"), times)
+    agent = agent_class(algo)(env, config=config, seed=seed, learning_starts=LEARNING_STARTS, **overrides)
+    agent.learn(WARMUP + steps)
+    return ms_after_warmup(times, steps)
 
 
 def td3_settings() -> dict:
@@ -74,7 +97,8 @@ def peer_ms_per_step(impl: str, settings: dict, steps: int, seed: int, threads: 
         from sbx import TD3 as PeerTD3
 
         extra = {}
-    env = gym.make("Hopper-v5")
+    times: list[float] = []
+    env = clocked(gym.make("Hopper-v5"), times)
     dim = env.action_space.shape[0]
     s = dict(settings)
     noise = NormalActionNoise(np.zeros(dim), s.pop("action_noise") * np.ones(dim))
@@ -82,10 +106,8 @@ def peer_ms_per_step(impl: str, settings: dict, steps: int, seed: int, threads: 
     model = PeerTD3("MlpPolicy", env, learning_starts=LEARNING_STARTS, train_freq=1, gradient_steps=1,
                     action_noise=noise, policy_kwargs=dict(net_arch=arch, n_critics=2), seed=seed, verbose=0,
                     **s, **extra)
-    model.learn(600)
-    started = time.perf_counter()
-    model.learn(steps, reset_num_timesteps=False)
-    return 1000 * (time.perf_counter() - started) / steps
+    model.learn(WARMUP + steps)
+    return ms_after_warmup(times, steps)
 
 
 def run_peer(impl: str, steps: int, seed: int, threads: int, sbx: str | None) -> float:

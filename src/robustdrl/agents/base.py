@@ -589,6 +589,11 @@ class OffPolicyAgent(Agent):
               callback_every: int | None = None) -> Agent:
         """Train for ``total_timesteps`` env steps on the agent's env.
 
+        The replay buffer is sized for the steps the agent will have seen (at most ``buffer_size``):
+        a later call that needs more room grows it, and its training phase compiles again for the
+        new size (about 2 s for TD3 on Hopper on 2 cores), so one call with a ``callback`` is the
+        cheaper way to evaluate along the way.
+
         Args:
           total_timesteps: env steps to collect (> 0). An agent made by :meth:`from_checkpoint`
             finishes the checkpointed call instead and needs that call's ``total_timesteps``.

@@ -591,7 +591,7 @@ class OffPolicyAgent(Agent):
 
         The replay buffer is sized for the steps the agent will have seen (at most ``buffer_size``):
         a later call that needs more room grows it, and its training phase compiles again for the
-        new size (about 2 s for TD3 on Hopper on 2 cores), so one call with a ``callback`` is the
+        new size (a few seconds for TD3 on Hopper), so one call with a ``callback`` is the
         cheaper way to evaluate along the way.
 
         Args:

@@ -90,7 +90,7 @@ def policy_iteration(physics: dict[str, Any], grid: StateGrid, torques: np.ndarr
                      max_rounds: int = 200) -> np.ndarray:
     """The optimal discounted value on the grid's nodes (flat, angle-major): Howard's policy
     iteration, each policy's value solved exactly on the interpolated (sparse) transition matrix,
-    until the greedy policy no longer changes."""
+    until the greedy policy no longer changes (an error if it still changes after ``max_rounds``)."""
     theta, speed, torque = np.meshgrid(grid.angles, grid.speeds, torques, indexing="ij")
     next_theta, next_speed, reward = step(theta, speed, torque, physics)
     index, weight = grid.neighbours(next_theta, next_speed)
@@ -106,10 +106,11 @@ def policy_iteration(physics: dict[str, Any], grid: StateGrid, torques: np.ndarr
         improved = q.argmax(-1)
         # Ties within rounding would flip forever: keep the current action unless strictly better.
         improved = np.where(q[states, improved] > q[states, policy] + 1e-9, improved, policy)
-        if (improved == policy).all():
-            break
+        changed = int((improved != policy).sum())
+        if not changed:
+            return values
         policy = improved
-    return values
+    raise RuntimeError(f"policy iteration did not settle in {max_rounds} rounds: its last round changed {changed} states")
 
 
 def greedy_controller(values: np.ndarray, physics: dict[str, Any], grid: StateGrid, torques: np.ndarray,

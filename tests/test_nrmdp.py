@@ -1,7 +1,8 @@
 """NR-MDP: the executed action is the mixture (1 − α)·π(s) + α·π̄(s) (the protagonist's at α = 0,
 the adversary's at α = 1), the critics' target mixes both players' smoothed target actions, the
 protagonist ascends the critic at the mixture and the adversary descends it, in the paper's
-alternation; the agent on both loops, save/load, an exact resume, and bad input refused."""
+alternation; the agent on both loops, save/load, an exact resume (PR-MDP's too), and bad input
+refused."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import pytest
 
 from robustdrl import ALGOS, InvalidInputError
 from robustdrl.agents import nrmdp, td3
-from robustdrl.agents.nrmdp import NRMDP, NRMDPConfig
+from robustdrl.agents.nrmdp import NRMDP, PRMDP, NRMDPConfig
 from robustdrl.checkpoint import CHECKPOINT_FILE
 from robustdrl.replay import Transition
 from robustdrl.runs import flatten_pytree
@@ -172,16 +173,17 @@ def test_learn_save_load_and_metrics(tmp_path):
         assert metrics[column].notna().iloc[-1], column
 
 
-def test_an_interrupted_run_resumes_exactly(tmp_path, monkeypatch):
+@pytest.mark.parametrize("cls", [NRMDP, PRMDP], ids=["nrmdp", "prmdp"])
+def test_an_interrupted_run_resumes_exactly(cls, tmp_path, monkeypatch):
     def build():
-        return NRMDP("Pendulum-v1", seed=5, **TINY)
+        return cls("Pendulum-v1", seed=5, **TINY)
 
     reference = build().learn(600)
 
     class Interrupted(Exception):
         pass
 
-    original, written = NRMDP.save_checkpoint, []
+    original, written = cls.save_checkpoint, []
 
     def save_then_die(self, path, loop):
         original(self, path, loop)
@@ -189,11 +191,12 @@ def test_an_interrupted_run_resumes_exactly(tmp_path, monkeypatch):
         if len(written) == 2:  # killed right after its second checkpoint
             raise Interrupted
 
-    monkeypatch.setattr(NRMDP, "save_checkpoint", save_then_die)
+    monkeypatch.setattr(cls, "save_checkpoint", save_then_die)
     with pytest.raises(Interrupted):
         build().learn(600, log_dir=tmp_path, checkpoint_every=150)
-    monkeypatch.setattr(NRMDP, "save_checkpoint", original)
-    resumed = NRMDP.from_checkpoint(tmp_path / CHECKPOINT_FILE)
+    monkeypatch.setattr(cls, "save_checkpoint", original)
+    resumed = cls.from_checkpoint(tmp_path / CHECKPOINT_FILE)
+    assert isinstance(resumed, cls)
     assert 0 < resumed.num_timesteps == written[-1] < 600
     resumed.learn(600)
     left, right = flatten_pytree(reference.state), flatten_pytree(resumed.state)

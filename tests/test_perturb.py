@@ -364,3 +364,91 @@ def test_cli_refuses_bad_perturbations_in_one_line_and_writes_nothing(run_folder
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("error: ") and err.count("\n") == 1 and match in err
     assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------------------------------------------
+# A trained adversary on the action (NR-MDP, PR-MDP)
+# ----------------------------------------------------------------------------------------------
+
+
+def counting_adversary(calls: list):
+    """ā = (obs₀, −obs₁) clipped by the wrapper: a known function of the true observation."""
+    from robustdrl.perturb import ActionAdversary
+
+    def act(batch):
+        calls.append(np.array(batch, copy=True))
+        return np.stack([batch[:, 0], -batch[:, 1]], axis=1)
+
+    return ActionAdversary(act, (3,), (2,), "constructed")
+
+
+def test_trained_adversary_axes_execute_its_action_at_the_true_observation():
+    from robustdrl.perturb import AdversaryAction
+
+    calls: list = []
+    adversary = counting_adversary(calls)
+    env = Recorder(BOX, obs=[0.5, 0.25, 9.0])
+    action = np.array([1.0, 1.0], np.float32)
+    for name in ("adversary_mix", "adversary_replace_prob"):
+        wrapper = AdversaryAction(env, 0.0, adversary, name)
+        wrapper.reset(seed=0)
+        assert wrapper._act(action) is action  # strength 0: untouched, no call
+    assert calls == [] and perturb_env(env, {"adversary_mix": 0.0}) is env
+    # α = 1 and p = 1 execute ā exactly; the observation noise outside does not reach the adversary.
+    for name in ("adversary_mix", "adversary_replace_prob"):
+        wrapped = perturb_env(Recorder(BOX, obs=[0.5, 0.25, 9.0]), {name: 1.0, "obs_noise": 3.0}, adversary=adversary)
+        np.testing.assert_allclose(executed(wrapped, action, 4), [[0.5, -0.25]] * 4, rtol=1e-6)
+    assert all(np.array_equal(c, [[0.5, 0.25, 9.0]]) for c in calls)
+    mixed = perturb_env(Recorder(BOX, obs=[0.5, 0.25, 9.0]), {"adversary_mix": 0.25}, adversary=adversary)
+    np.testing.assert_allclose(executed(mixed, action, 2), [[0.875, 0.6875]] * 2, rtol=1e-6)
+    replaced = perturb_env(Recorder(BOX, obs=[0.5, 0.25, 9.0]), {"adversary_replace_prob": 0.3}, adversary=adversary)
+    rows = executed(replaced, action, 4000)
+    by_adversary = np.all(np.isclose(rows, [0.5, -0.25]), axis=1)
+    assert np.all(by_adversary | np.all(rows == action, axis=1))
+    assert abs(by_adversary.mean() - 0.3) < 4 * np.sqrt(0.3 * 0.7 / 4000)
+
+
+@pytest.fixture(scope="module")
+def nrmdp_agent():
+    from robustdrl.agents.nrmdp import NRMDP
+
+    return NRMDP("Pendulum-v1", seed=0, actor_hidden=[16], critic_hidden=[16], batch_size=16,
+                 learning_starts=100).learn(300)
+
+
+def test_an_nr_mdp_agent_faces_its_own_adversary_and_others_take_it(nrmdp_agent, tmp_path):
+    own = evaluate_robustness(nrmdp_agent, None, "adversary_mix", [0.0, 1.0], episodes=2, seed=1)
+    clean = evaluate_policy(nrmdp_agent, "Pendulum-v1", episodes=2, seed=1)["returns"]
+    assert own[own["value"] == 0.0]["return"].tolist() == clean
+    # α = 1 hands the action to the adversary: any policy then returns what the adversary alone does.
+    folder = nrmdp_agent.save(tmp_path / "nrmdp")
+    others = evaluate_robustness(pendulum_policy, "Pendulum-v1", "adversary_mix", [1.0], episodes=2, seed=1,
+                                 adversary=str(folder))
+    assert others["return"].tolist() == own[own["value"] == 1.0]["return"].tolist()
+
+
+@pytest.mark.parametrize(("policy", "adversary", "match"), [
+    (pendulum_policy, None, "needs a trained action adversary"),
+    (pendulum_policy, "td3", "must be an NR-MDP or PR-MDP agent"),
+])
+def test_trained_adversary_axes_refuse_what_is_not_one(policy, adversary, match):
+    if adversary == "td3":
+        adversary = TD3("Pendulum-v1", seed=0, actor_hidden=[8], critic_hidden=[8])
+    with pytest.raises(InvalidInputError, match=match):
+        evaluate_robustness(policy, "Pendulum-v1", "adversary_replace_prob", [0.1], episodes=1, adversary=adversary)
+
+
+def test_an_adversary_of_other_spaces_is_refused(nrmdp_agent):
+    from robustdrl.agents.nrmdp import PRMDP
+
+    hopper = PRMDP("MountainCarContinuous-v0", seed=0, actor_hidden=[8], critic_hidden=[8])
+    with pytest.raises(InvalidInputError, match=r"takes observations \(2,\).*Pendulum-v1 has \(3,\)"):
+        evaluate_robustness(nrmdp_agent, None, "adversary_mix", [0.5], episodes=1, adversary=hopper)
+
+
+def test_cli_adversary_needs_its_axis(run_folder, tmp_path, capsys):
+    code = run(["evaluate", str(run_folder), "--axis", "pole_length=1,2", "--adversary", str(run_folder),
+                "--episodes", "1", "--out", str(tmp_path / "t.csv")])
+    err = capsys.readouterr().err
+    assert code == 2 and "--adversary goes with an --axis adversary_mix" in err and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []

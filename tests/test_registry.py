@@ -19,7 +19,7 @@ def test_every_algo_path_names_its_agent_class():
     for name in registry.ALGOS:
         cls = registry.agent_class(name)
         assert issubclass(cls, Agent) and cls.algo == name, name
-    with pytest.raises(InvalidInputError, match="unknown algo 'dqn'; allowed: m2td3, nrmdp, ppo, qrdqn"):
+    with pytest.raises(InvalidInputError, match="unknown algo 'dqn'; allowed: m2td3, nrmdp, ppo, prmdp, qrdqn"):
         registry.agent_class("dqn")
 
 

@@ -14,7 +14,7 @@ from robustdrl.errors import InvalidInputError, MujocoWarning, RunFolderError
 # The public names, imported on first use (PEP 562): `import robustdrl` and the command line's
 # help and argument checks then answer without loading JAX.
 _AGENT_NAMES = ("ALGOS", "M2TD3", "NRMDP", "PPO", "QRDQN", "RARL", "SAC", "TD3", "TQC", "M2TD3Config", "NRMDPConfig",
-                "PPOConfig", "QRDQNConfig", "RARLConfig", "SACConfig", "TD3Config", "TQCConfig")
+                "PRMDP", "PRMDPConfig", "PPOConfig", "QRDQNConfig", "RARLConfig", "SACConfig", "TD3Config", "TQCConfig")
 _RISK_NAMES = ("RISK_MEASURES", "RiskMeasure", "quantile_fractions", "register_risk_measure", "risk_adjusted_value",
                "risk_value")
 _LAZY = {**dict.fromkeys(_AGENT_NAMES, "robustdrl.agents"), **dict.fromkeys(_RISK_NAMES, "robustdrl.risk"),
@@ -37,7 +37,7 @@ def __dir__() -> list[str]:
 __version__ = "0.2.0"
 
 __all__ = [
-    "ALGOS", "M2TD3", "M2TD3Config", "NRMDP", "NRMDPConfig", "PPO", "PPOConfig", "QRDQN", "RARL", "RARLConfig", "RISK_MEASURES", "SAC", "TQC", "InvalidInputError", "MujocoWarning", "QRDQNConfig", "RiskMeasure", "RunFolderError",
+    "ALGOS", "M2TD3", "M2TD3Config", "NRMDP", "NRMDPConfig", "PPO", "PPOConfig", "PRMDP", "PRMDPConfig", "QRDQN", "RARL", "RARLConfig", "RISK_MEASURES", "SAC", "TQC", "InvalidInputError", "MujocoWarning", "QRDQNConfig", "RiskMeasure", "RunFolderError",
     "SACConfig", "TD3", "TD3Config", "TQCConfig", "load", "make_env",
     "quantile_fractions", "register_risk_measure", "risk_adjusted_value", "risk_value",
 ]

@@ -376,8 +376,8 @@ def evaluate(
         "--param", "--axis",
         help="Physics parameter to perturb, e.g. pole_length (with --values); or NAME=VALUES, repeatable: "
              "the product of all is evaluated. NAME may also be an action or observation perturbation: "
-             "action_noise, action_replace_prob, action_mix, obs_noise, obs_uniform, obs_attack, obs_attack_mad "
-             "(robustdrl.perturb).")] = None,
+             "action_noise, action_replace_prob, action_mix, adversary_mix, adversary_replace_prob, obs_noise, "
+             "obs_uniform, obs_attack, obs_attack_mad (robustdrl.perturb).")] = None,
     values: Annotated[str | None, typer.Option(help="start:stop:count (inclusive linspace) or a comma list.")] = None,
     set_name: Annotated[str | None, typer.Option(help="A named uncertainty set (see `robustdrl params ENV --sets`).")] = None,
     points: Annotated[int, typer.Option(help="Grid values per dimension of --set-name (>= 2).")] = 10,
@@ -387,6 +387,9 @@ def evaluate(
         help="CSV file for the tidy per-episode table (with --param or --set-name); default RUN/evaluation/LABEL.csv, "
              "or evaluation/NAME-LABEL.csv in the working directory for a pretrained:NAME.")] = None,
     workers: Annotated[int, typer.Option(help="Processes sharing a --set-name grid (the same episodes as one).")] = 1,
+    adversary: Annotated[str | None, typer.Option(
+        help="The trained action adversary of adversary_mix and adversary_replace_prob: an NR-MDP or PR-MDP run "
+             "folder or pretrained:NAME (default: an NR-MDP or PR-MDP run's own).")] = None,
 ) -> None:
     """Evaluate a run at nominal physics, or over a grid of perturbed physics with --param or --set-name.
 
@@ -407,6 +410,10 @@ def evaluate(
     if points < 2:
         fail(f"--points (grid values per dimension of --set-name) must be >= 2, got {points}")
     check_run_exists(run)
+    if adversary is not None:
+        if not any(p.split("=", 1)[0] in ("adversary_mix", "adversary_replace_prob") for p in param or []):
+            fail("--adversary goes with an --axis adversary_mix=... or adversary_replace_prob=...")
+        check_run_exists(adversary)
     if set_name is not None:
         from robustdrl.envs.params import get_uncertainty_set
 
@@ -439,7 +446,8 @@ def evaluate(
 
         table = evaluate_on_set(run, set_name, points, episodes=episodes, seed=seed, loop=loop, workers=workers)
     else:
-        table = evaluate_robustness(agent, agent.env_id, axes, episodes=episodes, seed=seed, loop=loop)
+        table = evaluate_robustness(agent, agent.env_id, axes, episodes=episodes, seed=seed, loop=loop,
+                                    adversary=load_policy(adversary) if adversary is not None else None)
     target = out if out is not None else _default_target(run, label)
     atomic_write_text(target, table.to_csv(index=False))
     _print_grid_summary(agent, table, axes, target, json_)

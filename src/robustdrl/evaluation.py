@@ -8,7 +8,8 @@ also takes several parameters at once and evaluates the product of their values 
 parameter), e.g. a named uncertainty set's grid (:mod:`robustdrl.envs.params`); the worst case
 *between* grid points is :mod:`robustdrl.search`'s job. Beside the physics, an axis may be a
 perturbation of the actions or observations (``action_noise``, ``action_replace_prob``,
-``action_mix``, ``obs_noise``, ``obs_uniform``, ``obs_attack``, ``obs_attack_mad``:
+``action_mix``, ``adversary_mix``, ``adversary_replace_prob``, ``obs_noise``, ``obs_uniform``,
+``obs_attack``, ``obs_attack_mad``:
 :mod:`robustdrl.perturb`), on its own or in a product with physics axes; its episodes run on the
 Gymnasium loop.
 
@@ -46,6 +47,7 @@ from robustdrl.errors import InvalidInputError
 from robustdrl.fastpath import evaluate_points
 from robustdrl.loops import check_loop, takes_fast_path
 from robustdrl.perturb import (
+    adversary_for,
     attacks_for,
     check_perturbations,
     is_perturbation,
@@ -180,11 +182,12 @@ def _check_episodes_and_seed(episodes: Any, seed: Any) -> None:
 
 
 def evaluate_policy(policy: Any, env_id: str, episodes: int = 20, seed: int = 0,
-                    env_params: dict[str, Any] | None = None) -> dict[str, Any]:
+                    env_params: dict[str, Any] | None = None, adversary: Any = None) -> dict[str, Any]:
     """Return statistics of ``episodes`` episodes (episode i reset with seed ``seed + i``).
 
     ``env_params`` holds physics parameters and perturbations (:mod:`robustdrl.perturb`), e.g.
-    ``{"mass_scale": 1.5, "action_noise": 0.1}``."""
+    ``{"mass_scale": 1.5, "action_noise": 0.1}``; ``adversary`` is the trained action adversary of
+    ``adversary_mix`` and ``adversary_replace_prob`` (:func:`robustdrl.perturb.action_adversary`)."""
 
     _check_episodes_and_seed(episodes, seed)
     if isinstance(policy, str | Path):
@@ -194,12 +197,13 @@ def evaluate_policy(policy: Any, env_id: str, episodes: int = 20, seed: int = 0,
     probe = make_env(env_id, **params)  # validate id and params before building the other envs
     try:
         _check_fits(policy, probe, env_id)
-        check_perturbations({k: [v] for k, v in perturbations.items()}, probe, env_id, policy)
+        check_perturbations({k: [v] for k, v in perturbations.items()}, probe, env_id, policy, adversary)
     finally:
         probe.close()
-    attacks = attacks_for(policy, perturbations)
+    attacks, opponent = attacks_for(policy, perturbations), adversary_for(policy, perturbations, adversary)
     returns, lengths = run_episodes(
-        batch_policy, [lambda: perturb_env(make_env(env_id, **params), perturbations, attacks) for _ in range(episodes)],
+        batch_policy, [lambda: perturb_env(make_env(env_id, **params), perturbations, attacks, opponent)
+                       for _ in range(episodes)],
         [seed + i for i in range(episodes)]
     )
     return {
@@ -340,10 +344,11 @@ def _check_axis_name(family: Any, name: str, env_id: str) -> None:
     raise InvalidInputError(f"unknown parameter {name!r} for {env_id}; {physics}; or a perturbation: {perturbations_text()}")
 
 
-def check_physics(policy: Any, env_id: str, fixed: Mapping[str, Any], axes: Mapping[str, Sequence[float]]) -> None:
+def check_physics(policy: Any, env_id: str, fixed: Mapping[str, Any], axes: Mapping[str, Sequence[float]],
+                  adversary: Any = None) -> None:
     """The env id, the fixed params and every value of every axis — physics parameters and
-    perturbations (:mod:`robustdrl.perturb`: their ranges, the env's spaces, an attack's policy) —
-    before any episode runs."""
+    perturbations (:mod:`robustdrl.perturb`: their ranges, the env's spaces, an attack's policy, a
+    trained adversary) — before any episode runs."""
 
     fixed_physics, fixed_perturbations = split_params(fixed)
     physics_axes, perturbation_axes = split_params(axes)
@@ -355,7 +360,7 @@ def check_physics(policy: Any, env_id: str, fixed: Mapping[str, Any], axes: Mapp
                 probe.family.validate({name: value}, env_id)
         _check_fits(policy, probe, env_id)
         check_perturbations({**{k: [v] for k, v in fixed_perturbations.items()}, **perturbation_axes}, probe, env_id,
-                            policy)
+                            policy, adversary)
     finally:
         probe.close()
 
@@ -371,13 +376,15 @@ MAX_BATCH_ENVS = 4096  # Gymnasium envs alive at once (MuJoCo envs hold their ow
 
 
 def episode_returns(policy: Any, env_id: str, points: Sequence[Mapping[str, float]], seeds: Sequence[int],
-                    fixed: Mapping[str, Any] | None = None, loop: str = "gymnasium") -> tuple[np.ndarray, np.ndarray]:
+                    fixed: Mapping[str, Any] | None = None, loop: str = "gymnasium",
+                    adversary: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """Returns and lengths, shape (points, seeds): one episode per (physics point, episode seed).
 
     The same seeds at every point (common random numbers). On the Gymnasium loop episode ``j``
     is reset with ``seeds[j]``; on the JAX-native one with ``PRNGKey(seeds[j])``. A point (or
     ``fixed``) may hold perturbations (:mod:`robustdrl.perturb`), whose episodes run on the
-    Gymnasium loop (``auto`` takes it; ``jax`` is refused).
+    Gymnasium loop (``auto`` takes it; ``jax`` is refused); ``adversary`` is the trained action
+    adversary of ``adversary_mix`` and ``adversary_replace_prob``.
     """
 
     fixed = dict(fixed or {})
@@ -391,13 +398,13 @@ def episode_returns(policy: Any, env_id: str, points: Sequence[Mapping[str, floa
 
         return evaluate_points(policy, [{**fixed, **p} for p in points], seeds)
     batch_policy, _ = as_batch_policy(policy)
-    attacks = attacks_for(policy, perturbed)
+    attacks, opponent = attacks_for(policy, perturbed), adversary_for(policy, perturbed, adversary)
 
     def make(point: Mapping[str, Any]) -> gym.Env:
         physics, perturbations = split_params({**fixed, **point})
         env = make_env(env_id, **physics)
         try:
-            return perturb_env(env, perturbations, attacks) if perturbations else env
+            return perturb_env(env, perturbations, attacks, opponent) if perturbations else env
         except BaseException:
             env.close()
             raise
@@ -413,7 +420,8 @@ def episode_returns(policy: Any, env_id: str, points: Sequence[Mapping[str, floa
 
 def evaluate_robustness(policy: Any, env_id: str | None, param: str | Mapping[str, Any],
                         values: Sequence[float] | str | None = None, episodes: int = 20, seed: int = 0,
-                        env_params: dict[str, Any] | None = None, loop: str = "gymnasium") -> pd.DataFrame:
+                        env_params: dict[str, Any] | None = None, loop: str = "gymnasium",
+                        adversary: Any = None) -> pd.DataFrame:
     """The paper's test protocol: ``episodes`` episodes at every value of ``param`` — or at every
     point of the product of several parameters' values.
 
@@ -431,6 +439,9 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str | Mapping[st
         params (nominal physics for other policies). A perturbation may be held fixed here too.
       loop: ``gymnasium`` (the reference), ``jax`` (JAX-native envs, our agents) or ``auto``
         (see :mod:`robustdrl.loops`); grids with a perturbation run on the Gymnasium loop.
+      adversary: the trained action adversary of ``adversary_mix`` and ``adversary_replace_prob``
+        (an NR-MDP or PR-MDP agent or its run folder, :func:`robustdrl.perturb.action_adversary`);
+        by default an NR-MDP or PR-MDP policy's own.
 
     Returns one row per episode: ``env, algo, alpha, penalize, seed, param, value, episode, return,
     length, risk`` for one parameter; for several, ``param`` holds their names joined by commas and
@@ -445,10 +456,10 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str | Mapping[st
     axes = _check_axes(param, values)
     policy, env_id, env_params = _resolve_policy(policy, env_id, env_params)
     fixed = {k: v for k, v in env_params.items() if k not in axes}
-    check_physics(policy, env_id, fixed, axes)
+    check_physics(policy, env_id, fixed, axes, adversary)
     _, meta = as_batch_policy(policy)
     seeds = [seed + i for i in range(episodes)]
-    returns, lengths = episode_returns(policy, env_id, grid_points(axes), seeds, fixed, loop)
+    returns, lengths = episode_returns(policy, env_id, grid_points(axes), seeds, fixed, loop, adversary)
     return result_table(env_id, meta, axes, returns, lengths)
 
 

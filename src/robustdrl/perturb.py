@@ -14,10 +14,16 @@ Applications in Continuous Control", ICML):
   analogue), so it is refused.
 - ``action_replace_prob`` p ∈ [0, 1], the probabilistic action robust MDP (PR-MDP): with
   probability p the executed action is replaced by ā drawn uniformly from the action space (Box or
-  Discrete). Tessler et al.'s adversary ā is a *trained* policy; only the uniform adversary is
-  offered here (it needs no training, and measures the policy rather than an opponent).
+  Discrete). Tessler et al.'s adversary ā is a *trained* policy: that game is
+  ``adversary_replace_prob``; the uniform adversary needs no training, and measures the policy
+  rather than an opponent.
 - ``action_mix`` α ∈ [0, 1], the noisy action robust MDP (NR-MDP): the executed action is
-  (1 − α)·a + α·ā with ā uniform in the box (Box only; again the uniform adversary only).
+  (1 − α)·a + α·ā with ā uniform in the box (Box only; the trained adversary's is ``adversary_mix``).
+- ``adversary_mix`` α ∈ [0, 1] and ``adversary_replace_prob`` p ∈ [0, 1]: the same two games with
+  Tessler et al.'s *trained* adversary, ā = π̄(s) at the env's true observation s — the adversary an
+  NR-MDP or PR-MDP agent trained beside its protagonist (:func:`action_adversary`; ``adversary=``
+  of the evaluation functions, ``robustdrl evaluate --adversary RUN``). An NR-MDP or PR-MDP agent
+  evaluated without one faces its own. Box actions only.
 
 Observation perturbations (Zhang et al. 2020, "Robust Deep Reinforcement Learning against
 Adversarial Perturbations on State Observations", NeurIPS: the state-adversarial MDP, SA-MDP). The
@@ -59,6 +65,7 @@ import math
 import numbers
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -104,6 +111,12 @@ PERTURBATIONS: dict[str, Perturbation] = {p.name: p for p in (
                  "NR-MDP: (1 - alpha) a + alpha u, u uniform in the box (Box actions)", "action", 0x414D4958),
     Perturbation("action_replace_prob", 0.0, 1.0, "probability",
                  "PR-MDP: the action replaced by a uniform one with this probability", "action", 0x41524550),
+    Perturbation("adversary_mix", 0.0, 1.0, "weight of the adversary's action",
+                 "NR-MDP: (1 - alpha) a + alpha adversary(s), a trained adversary (Box actions)", "action",
+                 0x41444D58),
+    Perturbation("adversary_replace_prob", 0.0, 1.0, "probability",
+                 "PR-MDP: the action replaced by a trained adversary's with this probability (Box actions)",
+                 "action", 0x41445250),
     Perturbation("obs_noise", 0.0, math.inf, "std, in the observation's units",
                  "Gaussian noise added to the observation the policy sees", "observation", 0x4F4E4F49),
     Perturbation("obs_uniform", 0.0, math.inf, "bound, in the observation's units",
@@ -116,6 +129,7 @@ PERTURBATIONS: dict[str, Perturbation] = {p.name: p for p in (
 )}
 
 ATTACKS = ("obs_attack", "obs_attack_mad")
+ADVERSARIES = ("adversary_mix", "adversary_replace_prob")
 
 
 def is_perturbation(name: Any) -> bool:
@@ -153,7 +167,7 @@ def check_space(name: str, env: gym.Env, env_id: str = "") -> None:
     """Refuse, in one line, a perturbation that ``env``'s spaces cannot take."""
     where = env_id or "this env"
     action_space, observation_space = env.action_space, env.observation_space
-    if name in ("action_noise", "action_mix"):
+    if name in ("action_noise", "action_mix", *ADVERSARIES):
         if isinstance(action_space, gym.spaces.Discrete):
             raise InvalidInputError(f"{name} needs continuous (Box) actions; {where} has {action_space}: "
                                     "use action_replace_prob (a uniform action with probability p) for discrete actions")
@@ -166,9 +180,11 @@ def check_space(name: str, env: gym.Env, env_id: str = "") -> None:
         raise InvalidInputError(f"{name} needs Box observations; {where} has {observation_space}")
 
 
-def check_perturbations(axes: Mapping[str, Any], env: gym.Env, env_id: str = "", policy: Any = None) -> None:
+def check_perturbations(axes: Mapping[str, Any], env: gym.Env, env_id: str = "", policy: Any = None,
+                        adversary: Any = None) -> None:
     """Every value of every perturbation axis (``{name: values}``), the env's spaces and, for the
-    attacks, the policy (:func:`check_attack`), before any episode runs."""
+    attacks, the policy (:func:`check_attack`), for the trained adversaries the adversary
+    (:func:`action_adversary`), before any episode runs."""
     for name, values in axes.items():
         spec = PERTURBATIONS.get(name)
         if spec is None:
@@ -178,6 +194,8 @@ def check_perturbations(axes: Mapping[str, Any], env: gym.Env, env_id: str = "",
         check_space(name, env, env_id)
         if name in ATTACKS:
             check_attack(policy, name)
+        if name in ADVERSARIES:
+            action_adversary(adversary, policy, name).check_fits(env, env_id)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -259,8 +277,8 @@ class ActionNoise(_ActionPerturbation):
 
 class ActionMix(_ActionPerturbation):
     """``action_mix`` α, the NR-MDP of Tessler et al. 2019: the executed action is
-    (1 − α)·a + α·ā, ā uniform in the box (their ā is a trained adversary's; only the uniform
-    one is offered). α = 0 passes the action through untouched; α = 1 executes ā."""
+    (1 − α)·a + α·ā, ā uniform in the box (their ā is a trained adversary's: :class:`AdversaryAction`).
+    α = 0 passes the action through untouched; α = 1 executes ā."""
 
     perturbation = "action_mix"
 
@@ -278,7 +296,7 @@ class ActionMix(_ActionPerturbation):
 class ActionReplace(_ActionPerturbation):
     """``action_replace_prob`` p, the PR-MDP of Tessler et al. 2019: with probability p the
     executed action is ā, drawn uniformly from the action space (Box or Discrete); their ā is a
-    trained adversary's, only the uniform one is offered. Every step draws u ~ U[0, 1) and ā
+    trained adversary's (:class:`AdversaryAction`). Every step draws u ~ U[0, 1) and ā
     whether or not ā is taken, so the draws stay aligned across values of p. p = 0 passes the
     action through untouched and draws nothing; p = 1 always executes ā."""
 
@@ -292,6 +310,82 @@ class ActionReplace(_ActionPerturbation):
         if not replace:
             return action
         return uniform if isinstance(self.action_space, gym.spaces.Discrete) else uniform.astype(self.action_space.dtype)
+
+
+class AdversaryAction(_ActionPerturbation):
+    """``adversary_mix`` α or ``adversary_replace_prob`` p with a trained adversary ā = π̄(s), s the
+    env's true observation (before any observation perturbation): the executed action is
+    (1 − α)·a + α·ā, or ā with probability p (u ~ U[0, 1) drawn every step, as ``action_replace_prob``).
+    Strength 0 passes the action through untouched, draws nothing and never calls the adversary."""
+
+    def __init__(self, env: gym.Env, strength: float, adversary: ActionAdversary, perturbation: str) -> None:
+        if perturbation not in ADVERSARIES:
+            raise InvalidInputError(f"unknown adversary perturbation {perturbation!r}; allowed: {', '.join(ADVERSARIES)}")
+        self.perturbation = perturbation
+        super().__init__(env, strength)
+        self.adversary = adversary
+        self._obs: Any = None
+
+    def _observe(self, obs: Any) -> Any:
+        self._obs = obs
+        return obs
+
+    def _act(self, action: Any) -> Any:
+        if self.strength == 0.0:
+            return action
+        if self.perturbation == "adversary_replace_prob":
+            if not self._generator().random() < self.strength:
+                return action
+            return self._in_box(self.adversary(self._obs))
+        if self.strength == 1.0:
+            return self._in_box(self.adversary(self._obs))
+        a = np.asarray(action, np.float64).reshape(self.action_space.shape)
+        return self._in_box((1.0 - self.strength) * a + self.strength * self.adversary(self._obs))
+
+
+@dataclass(frozen=True)
+class ActionAdversary:
+    """A trained action adversary: ``act(obs batch) -> actions`` in the env's box, for observations
+    of ``obs_shape`` and actions of ``action_shape``; ``name`` says whose it is."""
+
+    act: Callable[[np.ndarray], np.ndarray]
+    obs_shape: tuple[int, ...]
+    action_shape: tuple[int, ...]
+    name: str
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        return np.asarray(self.act(np.asarray(obs, np.float32)[None]), np.float64)[0]
+
+    def check_fits(self, env: gym.Env, env_id: str = "") -> None:
+        """Refuse, in one line, an adversary whose spaces are not ``env``'s."""
+        obs, act = tuple(env.observation_space.shape or ()), tuple(env.action_space.shape or ())
+        if (obs, act) != (self.obs_shape, self.action_shape):
+            raise InvalidInputError(f"the adversary ({self.name}) takes observations {self.obs_shape} and gives actions "
+                                    f"{self.action_shape}; {env_id or 'this env'} has {obs} and {act}")
+
+
+def action_adversary(source: Any = None, policy: Any = None, kind: str = "adversary_mix") -> ActionAdversary:
+    """The trained adversary of ``source``: an NR-MDP or PR-MDP agent (:mod:`robustdrl.agents.nrmdp`),
+    its run folder or a ``pretrained:`` name, or an :class:`ActionAdversary`; with no ``source``, the
+    evaluated ``policy``'s own when it is such an agent. Anything else is refused in one line."""
+    from robustdrl.agents.base import Agent
+
+    if isinstance(source, ActionAdversary):
+        return source
+    if source is None:
+        source = policy if hasattr(policy, "adversary_action") and isinstance(policy, Agent) else None
+        if source is None:
+            raise InvalidInputError(f"{kind} needs a trained action adversary: pass adversary= (evaluate --adversary "
+                                    "RUN), an NR-MDP or PR-MDP agent's run folder or pretrained model, or evaluate an "
+                                    "NR-MDP or PR-MDP agent, which faces its own")
+    if isinstance(source, str | Path):
+        source = Agent.load(source)
+    if not (isinstance(source, Agent) and hasattr(source, "adversary_action")):
+        what = getattr(source, "display_name", type(source).__name__)
+        raise InvalidInputError(f"{kind}'s adversary must be an NR-MDP or PR-MDP agent (it acts on the action); "
+                                f"got {what}")
+    return ActionAdversary(source.adversary_action, tuple(source.obs_shape), tuple(source.action_space.shape),
+                           f"{source.display_name} seed {source.seed}")
 
 
 class _ObservationPerturbation(_SeededPerturbation):
@@ -354,11 +448,13 @@ WRAPPERS: dict[str, type[_SeededPerturbation]] = {
 
 
 def perturb_env(env: gym.Env, perturbations: Mapping[str, float],
-                attack: Attack | Mapping[str, Attack] | None = None) -> gym.Env:
+                attack: Attack | Mapping[str, Attack] | None = None,
+                adversary: ActionAdversary | None = None) -> gym.Env:
     """``env`` wrapped with the named perturbations (``{name: strength}``), applied in the order of
     :data:`PERTURBATIONS`; a strength of 0 adds no wrapper. ``attack`` (from
     :func:`observation_attack`, or a mapping kind -> attack as :func:`attacks_for` gives) is needed
-    for ``obs_attack`` and ``obs_attack_mad``.
+    for ``obs_attack`` and ``obs_attack_mad``, ``adversary`` (:func:`action_adversary`) for
+    ``adversary_mix`` and ``adversary_replace_prob``.
 
     >>> env = perturb_env(make_env("Hopper-v5", torso_mass_scale=1.5), {"action_noise": 0.2})
     """
@@ -368,7 +464,13 @@ def perturb_env(env: gym.Env, perturbations: Mapping[str, float],
             raise InvalidInputError(f"unknown perturbation {name!r}; perturbations: {perturbations_text()}")
     # Outermost first on the action path: the wrapper made last sees the policy's action first.
     for name in reversed([n for n in PERTURBATIONS if PERTURBATIONS[n].target == "action"]):
-        if name in perturbations and PERTURBATIONS[name].check(perturbations[name]) != 0.0:
+        if name not in perturbations or PERTURBATIONS[name].check(perturbations[name]) == 0.0:
+            continue
+        if name in ADVERSARIES:
+            if adversary is None:
+                raise InvalidInputError(f"{name} needs its adversary: pass adversary=action_adversary(agent)")
+            env = AdversaryAction(env, perturbations[name], adversary, name)
+        else:
             env = WRAPPERS[name](env, perturbations[name])
     for name in [n for n in PERTURBATIONS if PERTURBATIONS[n].target == "observation"]:
         if name not in perturbations or PERTURBATIONS[name].check(perturbations[name]) == 0.0:
@@ -435,6 +537,13 @@ def attacks_for(policy: Any, names: Any) -> dict[str, Attack]:
     """The attacks among ``names`` (axis or parameter names) built for ``policy``, by kind; empty
     when none is named (nothing is built, JAX is not imported)."""
     return {kind: observation_attack(policy, kind) for kind in ATTACKS if kind in set(names)}
+
+
+def adversary_for(policy: Any, names: Any, adversary: Any = None) -> ActionAdversary | None:
+    """The trained adversary (:func:`action_adversary`) when ``names`` (axis or parameter names)
+    include ``adversary_mix`` or ``adversary_replace_prob``; None otherwise (nothing is loaded)."""
+    named = [kind for kind in ADVERSARIES if kind in set(names)]
+    return action_adversary(adversary, policy, named[0]) if named else None
 
 
 def _algo_family(agent: Any) -> str | None:
@@ -670,7 +779,7 @@ def _nominal_omega(agent: Any) -> np.ndarray:
 
 
 __all__ = [
-    "ATTACKS", "ATTACK_STEPS", "ActionMix", "ActionNoise", "ActionReplace", "Attack", "ObservationAttack", "attacks_for",
+    "ADVERSARIES", "ActionAdversary", "AdversaryAction", "action_adversary", "adversary_for", "ATTACKS", "ATTACK_STEPS", "ActionMix", "ActionNoise", "ActionReplace", "Attack", "ObservationAttack", "attacks_for",
     "ObservationNoise", "ObservationUniform", "PERTURBATIONS", "Perturbation", "check_attack", "check_perturbations",
     "check_space", "is_perturbation", "nominal_perturbation", "observation_attack", "perturb_env",
     "perturbations_text", "split_params",

@@ -26,6 +26,7 @@ ALGO_PATHS: dict[str, str] = {
     "m2td3": "robustdrl.agents.m2td3:M2TD3",
     "rarl": "robustdrl.agents.rarl:RARL",
     "nrmdp": "robustdrl.agents.nrmdp:NRMDP",
+    "prmdp": "robustdrl.agents.nrmdp:PRMDP",
     "ppo": "robustdrl.agents.ppo:PPO",
 }
 # Path prefix -> loader(path, env=...).

@@ -1,13 +1,16 @@
-"""NR-MDP (Tessler, Efroni & Mannor 2019, "Action Robust Reinforcement Learning and Applications
-in Continuous Control", ICML; arXiv:1901.09184) with TD3 players: the noisy action-robust MDP, in
-which the action executed is the mixture
+"""The action-robust MDPs of Tessler, Efroni & Mannor 2019 ("Action Robust Reinforcement Learning
+and Applications in Continuous Control", ICML; arXiv:1901.09184) with TD3 players: a protagonist π
+and an adversary π̄ play the zero-sum game max_π min_π̄ of the return, the adversary acting on the
+action, never on the physics (neither has an uncertainty set). α ∈ [0, 1] (``mix_alpha``, the
+paper's α for both) is the adversary's power, and ``action_robust`` names the game:
 
-    ā(s) = (1 − α)·π(s) + α·π̄(s)
+- ``noisy`` (NR-MDP, :class:`NRMDP`): the action executed is the mixture
+  ā(s) = (1 − α)·π(s) + α·π̄(s);
+- ``probabilistic`` (PR-MDP, :class:`PRMDP`): the action executed is π̄(s) with probability α and
+  π(s) otherwise.
 
-of a protagonist π and an adversary π̄, who play the zero-sum game max_π min_π̄ of the return. The
-adversary acts on the action, never on the physics: NR-MDP has no uncertainty set. α ∈ [0, 1]
-(``mix_alpha``) is the adversary's power: α = 0 leaves the protagonist alone (a TD3 whose
-adversary's turns change nothing), α = 1 hands the action over.
+α = 0 leaves the protagonist alone (a TD3 whose adversary's turns change nothing), α = 1 hands the
+action over. What follows describes NR-MDP; PR-MDP differs where its section says.
 
 Both players are TD3 actors (:mod:`robustdrl.agents.td3`, as RARL's players are) around one pair
 of twin critics Q(s, ā) of the executed mixture, as Tessler et al.'s Action Robust DDPG has one
@@ -51,6 +54,18 @@ Named configs (:data:`CONFIGS`), with the source of every setting:
   all, 400:300, batch 256, learning starts 100), with α = 0.1 and N = 1, for comparisons beside
   TD3 at that config: the adversary is the only difference.
 
+PR-MDP, as the reference code's ``pr_mdp`` method: the executed (and stored) action is the
+adversary's noisy TD3 action with probability α (one uniform draw per env step), else the
+protagonist's. The critics' target is the expectation over who acts at s',
+y = r + γ (1 − terminated) [(1 − α) min_c Q_ψ̄c(s', ã') + α min_c Q_ψ̄c(s', b̃')]; the protagonist
+ascends (1 − α)·E[Q_ψ1(s, π(s))] and the adversary descends α·E[Q_ψ1(s, π̄(s))]. Named configs:
+
+- ``prmdp`` (the default): ``nrmdp``'s settings with α = 0.1 and N = 10, the authors' released PR-MDP
+  runs (``models/<env>/param_noise/pr_mdp_0.1_10``: ``--alpha 0.1``, the code's ``--ratio``
+  default of 10); their exploration there is adaptive parameter noise, Gaussian action noise
+  (σ 0.2) here.
+- ``prmdp-sb3``: both players on ``td3-default`` with α = 0.1 and N = 10.
+
 Where this differs from the reference code beyond TD3 itself: each actor's step is taken against
 the other player's current actor (the reference uses the other's target network) at the batch's
 states s (the reference feeds s' to the actors, s to the critic); both players explore with their
@@ -63,7 +78,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -102,6 +117,9 @@ class NRMDPConfig(td3.TD3Config):
     - ``actor_learning_rate`` = 1e-4: the initial rate of both actors' Adam (scheduled as
       ``learning_rate``, which stays the critics'); None: ``learning_rate`` for all.
 
+    ``action_robust`` (a class constant, not a field) names the game: ``noisy`` here,
+    ``probabilistic`` in :class:`PRMDPConfig`.
+
     See the module docstring for the source of each default.
     """
 
@@ -119,6 +137,7 @@ class NRMDPConfig(td3.TD3Config):
     mix_alpha: float = 0.1
     protagonist_steps: int = 1
     actor_learning_rate: float | None = 1e-4
+    action_robust: ClassVar[str] = "noisy"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -130,10 +149,25 @@ class NRMDPConfig(td3.TD3Config):
                 f"actor_learning_rate must be > 0 (or null: learning_rate), got {self.actor_learning_rate}")
 
 
+@dataclass(frozen=True)
+class PRMDPConfig(NRMDPConfig):
+    """NR-MDP's fields for PR-MDP, whose adversary acts with probability ``mix_alpha`` α; the
+    defaults are the ``prmdp`` config's (``protagonist_steps`` N = 10, the authors' PR-MDP runs)."""
+
+    protagonist_steps: int = 10
+    action_robust: ClassVar[str] = "probabilistic"
+
+
+_SB3_FIELDS = {f.name: getattr(td3.CONFIGS["td3-default"], f.name) for f in dataclasses.fields(td3.TD3Config)}
+
 CONFIGS: dict[str, NRMDPConfig] = {
     "nrmdp": NRMDPConfig(),
-    "nrmdp-sb3": NRMDPConfig(**{f.name: getattr(td3.CONFIGS["td3-default"], f.name)
-                                for f in dataclasses.fields(td3.TD3Config)}, actor_learning_rate=None),
+    "nrmdp-sb3": NRMDPConfig(**_SB3_FIELDS, actor_learning_rate=None),
+}
+
+PR_CONFIGS: dict[str, PRMDPConfig] = {
+    "prmdp": PRMDPConfig(),
+    "prmdp-sb3": PRMDPConfig(**_SB3_FIELDS, actor_learning_rate=None),
 }
 
 
@@ -169,6 +203,21 @@ def mixed_action(protagonist: Any, adversary: Any, alpha: float) -> Any:
     return (1.0 - alpha) * protagonist + alpha * adversary
 
 
+def replaced_action(protagonist: Array, adversary: Array, key: Array, alpha: float) -> Array:
+    """PR-MDP's executed action: the adversary's with probability α (one uniform draw per action
+    row), else the protagonist's; exactly the protagonist's at α = 0 and the adversary's at α = 1."""
+    taken = jax.random.uniform(key, protagonist.shape[:-1]) < alpha
+    return jnp.where(taken[..., None], adversary, protagonist)
+
+
+def executed_action(protagonist: Array, adversary: Array, key: Array, config: NRMDPConfig) -> Array:
+    """The action the env receives from the players' actions: the mixture (``noisy``) or the
+    replacement drawn with ``key`` (``probabilistic``)."""
+    if config.action_robust == "noisy":
+        return mixed_action(protagonist, adversary, config.mix_alpha)
+    return replaced_action(protagonist, adversary, key, config.mix_alpha)
+
+
 def policy_mixture(actor_params: Any, adversary_params: Any, obs: Array, *, config: NRMDPConfig,
                    action_dim: int) -> Array:
     """The noise-free executed action (1 − α)·π(s) + α·π̄(s) in [−1, 1]."""
@@ -179,25 +228,46 @@ def policy_mixture(actor_params: Any, adversary_params: Any, obs: Array, *, conf
 
 def behaviour_action(actor_params: Any, adversary_params: Any, obs: Array, key: Array, *, config: NRMDPConfig,
                      action_dim: int) -> Array:
-    """The executed (and stored) action: the mixture of both players' noisy TD3 actions."""
+    """The executed (and stored) action from both players' noisy TD3 actions: their mixture
+    (NR-MDP) or one of them, the adversary's with probability α (PR-MDP)."""
     protagonist_key, adversary_key = jax.random.split(key)
     protagonist = td3.behaviour_action(actor_params, obs, protagonist_key, config=config, action_dim=action_dim)
     adversary = td3.behaviour_action(adversary_params, obs, adversary_key, config=config, action_dim=action_dim)
-    return mixed_action(protagonist, adversary, config.mix_alpha)
+    return executed_action(protagonist, adversary, jax.random.fold_in(key, 1), config)
 
 
-def target_action(state: NRMDPState, batch: Transition, key: Array, *, config: NRMDPConfig, action_dim: int) -> Array:
-    """ā' = (1 − α)·ã' + α·b̃': the mixture of both players' smoothed target actions at s'."""
+def target_actions(state: NRMDPState, batch: Transition, key: Array, *, config: NRMDPConfig,
+                   action_dim: int) -> tuple[Array, Array]:
+    """Both players' smoothed target actions ã', b̃' at s'."""
     protagonist_key, adversary_key = jax.random.split(key)
     protagonist = td3.smoothed_target_action(state, batch, protagonist_key, config=config, action_dim=action_dim)
     adversary = td3.smoothed_target_action(state.replace(target_actor_params=state.target_adversary_params), batch,
                                            adversary_key, config=config, action_dim=action_dim)
-    return mixed_action(protagonist, adversary, config.mix_alpha)
+    return protagonist, adversary
+
+
+def target_action(state: NRMDPState, batch: Transition, key: Array, *, config: NRMDPConfig, action_dim: int) -> Array:
+    """ā' = (1 − α)·ã' + α·b̃': the mixture of both players' smoothed target actions at s' (NR-MDP)."""
+    return mixed_action(*target_actions(state, batch, key, config=config, action_dim=action_dim), config.mix_alpha)
+
+
+def expected_targets(state: NRMDPState, batch: Transition, key: Array, *, config: NRMDPConfig,
+                     action_dim: int) -> Array:
+    """PR-MDP's y = r + γ (1 − terminated) [(1 − α) min_c Q_ψ̄c(s', ã') + α min_c Q_ψ̄c(s', b̃')]:
+    TD3's target at each player's action, weighted by the probability that the player acts."""
+    protagonist, adversary = target_actions(state, batch, key, config=config, action_dim=action_dim)
+    alpha = config.mix_alpha
+    return ((1.0 - alpha) * td3.critic_targets(state, batch, protagonist, config=config)
+            + alpha * td3.critic_targets(state, batch, adversary, config=config))
 
 
 def protagonist_loss(actor_params: Any, state: NRMDPState, obs: Array, *, config: NRMDPConfig,
                      action_dim: int) -> Array:
-    """−E[Q_ψ1(s, (1 − α)·π(s) + α·π̄(s))], the adversary's action held fixed."""
+    """NR-MDP: −E[Q_ψ1(s, (1 − α)·π(s) + α·π̄(s))], the adversary's action held fixed; PR-MDP:
+    −(1 − α)·E[Q_ψ1(s, π(s))], the protagonist's share of the expected value."""
+    if config.action_robust == "probabilistic":
+        return (1.0 - config.mix_alpha) * td3.actor_loss_fn(actor_params, state.critic_params, obs, config=config,
+                                                            action_dim=action_dim)
     adversary = jax.lax.stop_gradient(td3.policy_action(state.adversary_params, obs, config=config,
                                                         action_dim=action_dim))
     return td3.actor_loss_fn(actor_params, state.critic_params, obs, config=config, action_dim=action_dim,
@@ -206,8 +276,11 @@ def protagonist_loss(actor_params: Any, state: NRMDPState, obs: Array, *, config
 
 def adversary_loss(adversary_params: Any, state: NRMDPState, obs: Array, *, config: NRMDPConfig,
                    action_dim: int) -> Array:
-    """+E[Q_ψ1(s, (1 − α)·π(s) + α·π̄(s))], the protagonist's action held fixed: the adversary
-    descends the critic the protagonist ascends."""
+    """NR-MDP: +E[Q_ψ1(s, (1 − α)·π(s) + α·π̄(s))], the protagonist's action held fixed: the
+    adversary descends the critic the protagonist ascends. PR-MDP: +α·E[Q_ψ1(s, π̄(s))]."""
+    if config.action_robust == "probabilistic":
+        return -config.mix_alpha * td3.actor_loss_fn(adversary_params, state.critic_params, obs, config=config,
+                                                     action_dim=action_dim)
     protagonist = jax.lax.stop_gradient(td3.policy_action(state.actor_params, obs, config=config,
                                                           action_dim=action_dim))
     return -td3.actor_loss_fn(adversary_params, state.critic_params, obs, config=config, action_dim=action_dim,
@@ -261,21 +334,28 @@ def delayed_update(state: NRMDPState, obs: Array, lr: Array, *, config: NRMDPCon
 
 def value_metrics(state: NRMDPState, obs: Array, *, config: NRMDPConfig, action_dim: int) -> dict[str, Array]:
     """The first critic's mean value of the protagonist acting alone (``protagonist_q``) and of the
-    executed mixture (``mixture_q``) at the batch's states: their gap is what the adversary costs."""
+    executed action (``mixture_q``: NR-MDP's mixture; PR-MDP's expectation
+    (1 − α)·Q(s, π(s)) + α·Q(s, π̄(s))) at the batch's states: their gap is what the adversary costs."""
     critic = td3.make_critic(config)
     alone = td3.policy_action(state.actor_params, obs, config=config, action_dim=action_dim)
+    alone_q = critic.apply(state.critic_params, obs, alone)[..., 0, 0].mean()
+    if config.action_robust == "probabilistic":
+        adversary = td3.policy_action(state.adversary_params, obs, config=config, action_dim=action_dim)
+        adversary_q = critic.apply(state.critic_params, obs, adversary)[..., 0, 0].mean()
+        return {"protagonist_q": alone_q, "mixture_q": (1.0 - config.mix_alpha) * alone_q + config.mix_alpha * adversary_q}
     mixture = policy_mixture(state.actor_params, state.adversary_params, obs, config=config, action_dim=action_dim)
-    return {"protagonist_q": critic.apply(state.critic_params, obs, alone)[..., 0, 0].mean(),
-            "mixture_q": critic.apply(state.critic_params, obs, mixture)[..., 0, 0].mean()}
+    return {"protagonist_q": alone_q, "mixture_q": critic.apply(state.critic_params, obs, mixture)[..., 0, 0].mean()}
 
 
 def update(state: NRMDPState, batch: Transition, lr: Array, *, config: NRMDPConfig,
            action_dim: int) -> tuple[NRMDPState, dict[str, Array]]:
-    """One NR-MDP update: TD3's critic step at the mixed target action, then (every
-    ``policy_delay``-th) the actor step of the player whose turn it is and the targets."""
+    """One NR-MDP (PR-MDP) update: TD3's critic step at the mixed target action (toward the expected
+    target), then (every ``policy_delay``-th) the actor step of the player whose turn it is and the
+    targets."""
     kw = dict(config=config, action_dim=action_dim)
+    targets = partial_kw(expected_targets, **kw) if config.action_robust == "probabilistic" else None
     state, metrics = td3.update(state, batch, lr, **kw, target_action=partial_kw(target_action, **kw),
-                                delayed=partial_kw(delayed_update, **kw))
+                                delayed=partial_kw(delayed_update, **kw), targets=targets)
     return state, {**metrics, **value_metrics(state, batch.obs, **kw)}
 
 
@@ -365,7 +445,7 @@ class NRMDP(td3.TD3):
         try:
             super()._refuse_risk_arguments(alpha, penalize, risk, risk_param)
         except InvalidInputError as exc:
-            raise InvalidInputError(f"{exc} (NR-MDP's adversary weight α is the config field mix_alpha)") from None
+            raise InvalidInputError(f"{exc} ({self.display_name}'s adversary weight α is the config field mix_alpha)") from None
 
     def _build(self) -> None:
         action_dim = self._build_box()
@@ -376,20 +456,46 @@ class NRMDP(td3.TD3):
                                        self.num_timesteps))
 
     def adversary_action(self, obs: Any) -> np.ndarray:
-        """The adversary's noise-free action π̄(s) at observations ``obs`` (a batch), in the env's box."""
-        u = td3.policy_action(self.state.adversary_params, jnp.asarray(obs, jnp.float32), config=self.config,
-                              action_dim=self.action_dim)
+        """The adversary's noise-free action π̄(s) at observations ``obs`` (a batch), in the env's box
+        (the trained adversary of :func:`robustdrl.perturb.action_adversary`)."""
+        u = self._mean_action(self.state.adversary_params, jnp.asarray(obs, jnp.float32))  # the same actor network
         return scale_to_box(np.asarray(u), self._low, self._high)
 
     def mixture_action(self, obs: Any) -> np.ndarray:
         """The noise-free executed action (1 − α)·π(s) + α·π̄(s) at observations ``obs`` (a batch), in
         the env's box: the protagonist under its trained adversary."""
+        if self.config.action_robust != "noisy":
+            raise InvalidInputError(f"{self.display_name}'s executed action is drawn, not mixed: the adversary's "
+                                    f"(adversary_action) with probability mix_alpha = {self.config.mix_alpha:g}, "
+                                    f"else the protagonist's (predict)")
         u = policy_mixture(self.state.actor_params, self.state.adversary_params, jnp.asarray(obs, jnp.float32),
                            config=self.config, action_dim=self.action_dim)
         return scale_to_box(np.asarray(u), self._low, self._high)
 
 
-__all__ = ["CONFIGS", "NRMDP", "NRMDPConfig", "NRMDPState", "actor_rate", "adversary_loss", "adversary_step",
+class PRMDP(NRMDP):
+    """PR-MDP with TD3 players: the adversary's action is executed with probability ``mix_alpha``
+    α, the protagonist's otherwise (the module docstring's PR-MDP section).
+
+    >>> model = PRMDP("Hopper-v5", mix_alpha=0.1)
+    >>> model.learn(1_000_000)
+
+    ``config`` is a name in :data:`PR_CONFIGS` or a :class:`PRMDPConfig` (default ``prmdp``); the
+    rest is :class:`NRMDP`'s. ``predict`` and ``evaluate`` use the protagonist alone.
+    """
+
+    algo = "prmdp"
+    display_name = "PR-MDP"
+    config_class = PRMDPConfig
+    named_configs = PR_CONFIGS
+
+    @staticmethod
+    def default_config_name(env_id: str | None) -> str:
+        return "prmdp"
+
+
+__all__ = ["CONFIGS", "NRMDP", "NRMDPConfig", "NRMDPState", "PRMDP", "PRMDPConfig", "PR_CONFIGS",
+           "executed_action", "expected_targets", "replaced_action", "target_actions", "actor_rate", "adversary_loss", "adversary_step",
            "adversary_turn", "behaviour_action", "compiled_functions", "delayed_update", "init", "mixed_action",
            "native_policy", "native_program", "policy_mixture", "protagonist_loss", "protagonist_step",
            "target_action", "train_phase", "update", "value_metrics"]

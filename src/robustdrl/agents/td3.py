@@ -220,16 +220,21 @@ def delayed_update(state: TD3State, obs: Array, lr: Array, *, config: TD3Config,
 
 
 def update(state: TD3State, batch: Transition, lr: Array, *, config: TD3Config, action_dim: int,
-           target_action: Any = None, delayed: Any = None) -> tuple[TD3State, dict[str, Array]]:
+           target_action: Any = None, delayed: Any = None, targets: Any = None) -> tuple[TD3State, dict[str, Array]]:
     """One TD3 update on ``batch``: the critics, then (every ``policy_delay``-th) actor and targets.
 
     ``target_action(state, batch, key) -> a'`` (default :func:`smoothed_target_action`) and
     ``delayed(state, obs, lr) -> state`` (default :func:`delayed_update`) are the two steps a
-    variant replaces (M2TD3 smooths ω as well, and its actor faces the worst ω candidate)."""
+    variant replaces (M2TD3 smooths ω as well, and its actor faces the worst ω candidate);
+    ``targets(state, batch, key) -> y`` replaces the whole target (default :func:`critic_targets`
+    at ``target_action``'s a'; PR-MDP's is an expectation over two players' actions)."""
     target_action = target_action or partial_kw(smoothed_target_action, config=config, action_dim=action_dim)
     delayed = delayed or partial_kw(delayed_update, config=config, action_dim=action_dim)
     key, noise_key = jax.random.split(state.key)
-    targets = critic_targets(state, batch, target_action(state, batch, noise_key), config=config)
+    if targets is None:
+        targets = critic_targets(state, batch, target_action(state, batch, noise_key), config=config)
+    else:
+        targets = targets(state, batch, noise_key)
     (critic_loss, mean_q), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
         state.critic_params, batch, targets, config=config)
     critic_params, critic_opt_state = apply_adam(config, critic_grads, state.critic_opt_state, state.critic_params, lr)

@@ -11,7 +11,8 @@ TQC and SAC in :func:`robustdrl.agents.actor_critic.native_program`,
 :func:`robustdrl.agents.ppo.native_program`) from the step functions its Gymnasium host loop
 calls — acting, the ε and learning-rate schedules, action rescaling, reward and observation
 normalisation, the training phase or update. The off-policy algorithms share one loop
-(:func:`robustdrl.agents.program.off_policy_program`). This module is the driver: it compiles a
+(:func:`robustdrl.agents.program.off_policy_program`), the on-policy ones another
+(:func:`robustdrl.agents.program.on_policy_program`). This module is the driver: it compiles a
 run, vmaps it over agents, runs it in chunks (progress bar, checkpoints, signals between them) and
 evaluates agents in one program. Only the env (JAX-native instead of Gymnasium) and the random
 streams (JAX keys inside the program) differ from the host loops.

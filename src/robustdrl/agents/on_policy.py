@@ -1,8 +1,8 @@
 """The host training loop of on-policy agents (PPO) on ``n_envs`` copies of a Gymnasium env:
-:class:`Rollout` (one rollout's arrays), :class:`OnPolicyLoop` (what a checkpoint must hold between
+:class:`~robustdrl.agents.program.Rollout` (one rollout's arrays), :class:`OnPolicyLoop` (what a checkpoint must hold between
 rollouts) and :class:`OnPolicyAgent` (collect a rollout with the behaviour policy, then the
 algorithm's update on it). The fast path runs the same rollouts compiled
-(:func:`robustdrl.agents.ppo.native_program`).
+(:func:`robustdrl.agents.program.on_policy_program`).
 
 A subclass sets, in its ``_build``, ``_behaviour(params, obs, key) -> (key, actions, log_probs)``
 and implements ``_env_actions`` (stored actions -> env actions) and :meth:`OnPolicyAgent._update_on`;
@@ -23,28 +23,13 @@ import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 from jax import Array
 
 from robustdrl.agents.base import Agent, CheckpointSchedule
+from robustdrl.agents.program import Rollout
 from robustdrl.errors import InvalidInputError
 from robustdrl.normalization import RunningStats, observe, policy_obs, scale_rewards
 from robustdrl.randomize import RandomizedEnv
-
-
-@struct.dataclass
-class Rollout:
-    """T steps of N envs, time-major (T, N, ...). ``next_obs[t]`` is the true successor of ``obs[t]``:
-    the env's final observation where the episode ended at t, else ``obs[t + 1]``. Observations are
-    stored already normalised; rewards are the (normalised, if configured) training rewards."""
-
-    obs: Array
-    actions: Array
-    log_probs: Array
-    rewards: Array
-    terminated: Array
-    truncated: Array
-    next_obs: Array
 
 
 @dataclass

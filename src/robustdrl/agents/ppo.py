@@ -39,7 +39,6 @@ Gymnasium env is :class:`robustdrl.agents.on_policy.OnPolicyAgent`; the running 
 from __future__ import annotations
 
 import functools
-import math
 import numbers
 from dataclasses import dataclass
 from typing import Any
@@ -52,19 +51,13 @@ import optax
 from flax import struct
 from jax import Array
 
+from robustdrl.agents.actor_critic import partial_kw
 from robustdrl.agents.base import CompiledFunctions, compiled_first
 from robustdrl.agents.on_policy import OnPolicyAgent, OnPolicyLoop, Rollout
-from robustdrl.agents.program import RunProgram, episode_record, merge_metrics, no_metrics, trained_metrics
+from robustdrl.agents.program import OnPolicyPieces, RunProgram, on_policy_program
 from robustdrl.errors import InvalidInputError
 from robustdrl.networks import ACTIVATIONS, ActorCritic, entropy, log_prob, mode, sample
-from robustdrl.normalization import (
-    RunningStats,
-    normalize,
-    observe,
-    policy_obs,
-    running_stats_init,
-    scale_rewards,
-)
+from robustdrl.normalization import RunningStats, normalize, running_stats_init
 from robustdrl.validation import check_fields, choice, require
 
 SCHEDULES = ("constant", "linear")
@@ -232,6 +225,15 @@ def act(state: PPOState, obs: Array, key: Array, *, explore: bool, config: PPOCo
     return action, log_prob(dist, action, continuous)
 
 
+def behaviour_action(params: Any, obs: Array, key: Array, *, config: PPOConfig, action_dim: int,
+                     continuous: bool) -> tuple[Array, Array]:
+    """The behaviour policy on already normalised observations: actions sampled from π_θ and their
+    log-probabilities (both loops)."""
+    dist = make_network(config, action_dim, continuous).apply(params, obs, method=ActorCritic.policy)
+    action = sample(key, dist, continuous)
+    return action, log_prob(dist, action, continuous)
+
+
 def gae(rewards: Array, values: Array, next_values: Array, terminated: Array, truncated: Array,
         gamma: float, gae_lambda: float) -> tuple[Array, Array]:
     """Generalised advantage estimates and value targets (PPO eq. 11–12), time-major (T, ...).
@@ -382,9 +384,8 @@ def compiled_functions(config: PPOConfig, action_dim: int, continuous: bool) -> 
 
     def behaviour(params, obs, key):
         key, sample_key = jax.random.split(key)
-        dist = net.apply(params, obs, method=ActorCritic.policy)
-        action = sample(sample_key, dist, continuous)
-        return key, action, log_prob(dist, action, continuous)
+        return key, *behaviour_action(params, obs, sample_key, config=config, action_dim=action_dim,
+                                      continuous=continuous)
 
     def deterministic(params, obs_stats, obs):
         if config.normalize_obs:
@@ -406,97 +407,23 @@ def compiled_functions(config: PPOConfig, action_dim: int, continuous: bool) -> 
 
 
 def native_program(env: Any, config: PPOConfig, total_timesteps: int, episode_physics: Any) -> RunProgram:
-    """PPO's host loop on ``n_envs`` copies of JAX-native env ``env`` as a
-    :class:`~robustdrl.agents.program.RunProgram` of rollouts (one segment); α unused."""
-    n_envs, n_steps = config.n_envs, config.n_steps
-    n_rollouts = math.ceil(total_timesteps / (n_envs * n_steps))
+    """PPO's host loop on ``n_envs`` copies of JAX-native env ``env``: the rollout loop
+    :func:`~robustdrl.agents.program.on_policy_program` over PPO's step functions; α unused."""
     continuous = not env.discrete
     action_dim = env.action_dim if continuous else env.n_actions
-    reset_many = jax.vmap(env.reset, in_axes=(0, None))
-    env_step = _native_env_step(env, config, action_dim, continuous, reset_many, episode_physics)
+    kw = dict(config=config, action_dim=action_dim, continuous=continuous)
 
-    def init_state(key, alpha_train, alpha_test):
-        return init(jax.random.split(key, 3)[0], (env.obs_dim,), action_dim, continuous, config)
+    def train(state, rollout, progress):
+        lr, clip = schedules(config, progress)
+        return update(state, rollout, jnp.float32(lr), jnp.float32(clip), **kw)
 
-    def begin(state, key, alpha_train, alpha_test, physics):
-        _, env_key, loop_key = jax.random.split(key, 3)
-        env_states, raw_obs = reset_many(jax.random.split(env_key, n_envs), physics)
-        obs_stats = observe(state.obs_stats, raw_obs, config)  # the reset observations first, as on the host
-        zeros = jnp.zeros(n_envs, jnp.float32)
-        return (state, env_states, raw_obs, obs_stats, zeros, zeros, loop_key, episode_physics.first(key, n_envs),
-                no_metrics(jax.eval_shape(lambda s, r: update(s, r, 0.0, 0.0, config=config, action_dim=action_dim,
-                                                              continuous=continuous), state, rollout_shape())))
-
-    def rollout_shape() -> Rollout:
-        # To name the update's metrics before the first update.
-        column = jax.ShapeDtypeStruct((n_steps, n_envs), jnp.float32)
-        observations = jax.ShapeDtypeStruct((n_steps, n_envs, env.obs_dim), jnp.float32)
-        actions = jax.ShapeDtypeStruct((n_steps, n_envs, action_dim) if continuous else (n_steps, n_envs),
-                                       jnp.float32 if continuous else jnp.int32)
-        flags = jax.ShapeDtypeStruct((n_steps, n_envs), jnp.bool_)
-        return Rollout(obs=observations, actions=actions, log_probs=column, rewards=column, terminated=flags,
-                       truncated=flags, next_obs=observations)
-
-    def rollout(carry, index, physics):
-        state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn, last = carry
-        (_, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key, drawn), (batch, done, finished) = (
-            jax.lax.scan(lambda c, _: env_step(c, physics),
-                         (state.params, env_states, raw_obs, obs_stats, state.return_stats, discounted,
-                          episode_returns, key, drawn), None, length=n_steps))
-        lr, clip = schedules(config, 1.0 - (index + 1).astype(jnp.float32) * (n_envs * n_steps) / total_timesteps)
-        state = state.replace(obs_stats=obs_stats, return_stats=return_stats)
-        state, metrics = update(state, batch, jnp.float32(lr), jnp.float32(clip), config=config,
-                                action_dim=action_dim, continuous=continuous)
-        episodes = done.sum()
-        mean_return = jnp.where(episodes > 0, (finished * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
-        # This rollout's episodes were logged before its update: the metrics of the update before.
-        record = episode_record(done, finished, last)
-        last = merge_metrics(last, *trained_metrics((state, metrics)))
-        return ((state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn, last),
-                (mean_return, episodes, record))
-
-    def phase(carry, index, physics, train: bool):
-        return rollout(carry, index, physics)
-
-    steps = (np.arange(n_rollouts) + 1) * n_envs * n_steps
-    return RunProgram(init_state, begin, phase, ((0, n_rollouts, True),), steps, n_envs * n_steps, n_envs=n_envs)
-
-
-def _native_env_step(env: Any, config: PPOConfig, action_dim: int, continuous: bool, reset_many: Any,
-                     episode_physics: Any):
-    """One step of the ``n_envs`` envs with the behaviour policy, as a ``lax.scan`` body: the
-    vector env's same-step autoreset, the running statistics, and the rollout's row."""
-    n_envs = config.n_envs
-    net = make_network(config, action_dim, continuous)
-    # With domain randomisation every env steps at its own episode's physics.
-    step_many = jax.vmap(env.step, in_axes=(0, 0, 0 if episode_physics.randomization else None))
-
-    def env_step(carry, physics):
-        params, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key, drawn = carry
-        key, sample_key, reset_key = jax.random.split(key, 3)
-        obs = policy_obs(obs_stats, raw_obs, config)
-        dist = net.apply(params, obs, method=ActorCritic.policy)
-        actions = sample(sample_key, dist, continuous)
-        log_probs = log_prob(dist, actions, continuous)
-        env_actions = jnp.clip(actions, env.action_low, env.action_high) if continuous else actions
-        next_states, next_raw, rewards, terminated, truncated = step_many(
-            env_states, env_actions, episode_physics.current(drawn, physics))
-        done = terminated | truncated
-        reset_states, reset_raw = reset_many(jax.random.split(reset_key, n_envs), physics)
-        env_states = jax.tree.map(lambda r, n: jnp.where(done.reshape(-1, *[1] * (n.ndim - 1)), r, n),
-                                  reset_states, next_states)
-        returned_raw = jnp.where(done[:, None], reset_raw, next_raw)  # what a Gymnasium vector env returns
-        obs_stats = observe(obs_stats, returned_raw, config)
-        train_rewards, discounted, return_stats = scale_rewards(return_stats, discounted, rewards, done, config)
-        finished = episode_returns + rewards
-        step = Rollout(obs=obs, actions=actions, log_probs=log_probs, rewards=train_rewards.astype(jnp.float32),
-                       terminated=terminated, truncated=truncated,
-                       next_obs=policy_obs(obs_stats, next_raw, config))  # the true successor (final obs at an end)
-        carry = (params, env_states, returned_raw, obs_stats, return_stats, discounted,
-                 jnp.where(done, 0.0, finished), key, episode_physics.after(drawn, done))
-        return carry, (step, done, finished)
-
-    return env_step
+    pieces = OnPolicyPieces(
+        init=lambda key: init(key, (env.obs_dim,), action_dim, continuous, config),
+        behaviour=partial_kw(behaviour_action, **kw), train=train,
+        to_env=(lambda a: jnp.clip(a, env.action_low, env.action_high)) if continuous else (lambda a: a),
+        action_shape=(action_dim,) if continuous else (), action_dtype=jnp.float32 if continuous else jnp.int32,
+        n_envs=config.n_envs, n_steps=config.n_steps, normalization=config)
+    return on_policy_program(env, pieces, total_timesteps, episode_physics)
 
 
 def native_policy(env: Any, config: PPOConfig):
@@ -615,6 +542,6 @@ class PPO(OnPolicyAgent):
 
 
 __all__ = [
-    "CONFIGS", "PPO", "Minibatch", "PPOConfig", "PPOState", "act", "clipped_surrogate", "compiled_functions", "gae",
+    "CONFIGS", "PPO", "Minibatch", "PPOConfig", "PPOState", "act", "behaviour_action", "clipped_surrogate", "compiled_functions", "gae",
     "init", "native_policy", "native_program", "ppo_loss", "schedule", "schedules", "update",
 ]

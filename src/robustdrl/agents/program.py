@@ -2,11 +2,12 @@
 
 Each algorithm file defines its run once, from its own step functions: QR-DQN, TQC and SAC give
 :class:`OffPolicyPieces` (initial state, behaviour action, training phase, action rescaling) to the
-one off-policy loop :func:`off_policy_program`; PPO builds its rollout loop in
-:func:`robustdrl.agents.ppo.native_program`. Both are :class:`RunProgram` values, which
-:func:`robustdrl.fastpath.train_many` compiles, vmaps over agents and runs in chunks. The host
-loops (:meth:`robustdrl.agents.off_policy.OffPolicyAgent.learn`, :meth:`robustdrl.agents.ppo.PPO.learn`)
-call the same step functions on Gymnasium envs.
+one off-policy loop :func:`off_policy_program`; PPO gives :class:`OnPolicyPieces` (initial state,
+behaviour policy, update on a rollout) to the rollout loop :func:`on_policy_program`. Both are
+:class:`RunProgram` values, which :func:`robustdrl.fastpath.train_many` compiles, vmaps over agents
+and runs in chunks. The host loops (:meth:`robustdrl.agents.off_policy.OffPolicyAgent.learn`,
+:meth:`robustdrl.agents.on_policy.OnPolicyAgent.learn`) call the same step functions on Gymnasium
+envs.
 
 Off-policy schedule, as the host loop: ``train_freq`` env steps, then (once past
 ``learning_starts``) ``gradient_steps`` updates; random actions before ``learning_starts``.
@@ -32,8 +33,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from robustdrl.errors import InvalidInputError
+from robustdrl.normalization import observe, policy_obs, scale_rewards
 from robustdrl.replay import Transition, replay_add, replay_init
 
 
@@ -201,5 +204,128 @@ def off_policy_program(env: Any, pieces: OffPolicyPieces, total_timesteps: int, 
                       tail if tail_steps else None, tail_steps)
 
 
-__all__ = ["OffPolicyPieces", "RunProgram", "episode_record", "merge_metrics", "no_metrics", "off_policy_program",
-           "trained_metrics"]
+# ----------------------------------------------------------------------------------------------
+# The on-policy loop: rollouts of n_envs envs side by side
+# ----------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class Rollout:
+    """T steps of N envs, time-major (T, N, ...). ``next_obs[t]`` is the true successor of ``obs[t]``:
+    the env's final observation where the episode ended at t, else ``obs[t + 1]``. Observations are
+    stored already normalised; rewards are the (normalised, if configured) training rewards."""
+
+    obs: jax.Array
+    actions: jax.Array
+    log_probs: jax.Array
+    rewards: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    next_obs: jax.Array
+
+
+@dataclass(frozen=True)
+class OnPolicyPieces:
+    """What the rollout loop needs from one on-policy algorithm (all pure functions). Its state has
+    ``params``, ``obs_stats`` and ``return_stats`` (:mod:`robustdrl.normalization`), which
+    ``normalization`` (a config with the normalisation fields) says how to keep."""
+
+    init: Callable[[jax.Array], Any]  # key -> state
+    behaviour: Callable[[Any, jax.Array, jax.Array], tuple[jax.Array, jax.Array]]  # (params, obs, key) -> (a, log π)
+    # (state, rollout, the fraction of training left after it) -> (state, metrics)
+    train: Callable[[Any, Rollout, jax.Array], tuple[Any, dict[str, Any]]]
+    to_env: Callable[[jax.Array], jax.Array]  # stored action -> env action
+    action_shape: tuple[int, ...]
+    action_dtype: Any
+    n_envs: int
+    n_steps: int
+    normalization: Any
+
+
+def on_policy_program(env: Any, pieces: OnPolicyPieces, total_timesteps: int, episode_physics: Any) -> RunProgram:
+    """The host loop of :class:`robustdrl.agents.on_policy.OnPolicyAgent` on ``n_envs`` copies of
+    JAX-native env ``env``: whole rollouts of ``n_steps`` steps (the last may overshoot
+    ``total_timesteps``, SB3's rule), each followed by the update; one segment; α unused."""
+    n_envs, n_steps = pieces.n_envs, pieces.n_steps
+    n_rollouts = -(-total_timesteps // (n_envs * n_steps))
+    reset_many = jax.vmap(env.reset, in_axes=(0, None))
+    env_step = _rollout_step(env, pieces, reset_many, episode_physics)
+    config = pieces.normalization
+
+    def init_state(key, alpha_train, alpha_test):
+        return pieces.init(jax.random.split(key, 3)[0])
+
+    def rollout_shape() -> Rollout:
+        # To name the update's metrics before the first update.
+        column = jax.ShapeDtypeStruct((n_steps, n_envs), jnp.float32)
+        observations = jax.ShapeDtypeStruct((n_steps, n_envs, env.obs_dim), jnp.float32)
+        actions = jax.ShapeDtypeStruct((n_steps, n_envs, *pieces.action_shape), pieces.action_dtype)
+        flags = jax.ShapeDtypeStruct((n_steps, n_envs), jnp.bool_)
+        return Rollout(obs=observations, actions=actions, log_probs=column, rewards=column, terminated=flags,
+                       truncated=flags, next_obs=observations)
+
+    def begin(state, key, alpha_train, alpha_test, physics):
+        _, env_key, loop_key = jax.random.split(key, 3)
+        env_states, raw_obs = reset_many(jax.random.split(env_key, n_envs), physics)
+        obs_stats = observe(state.obs_stats, raw_obs, config)  # the reset observations first, as on the host
+        zeros = jnp.zeros(n_envs, jnp.float32)
+        last = no_metrics(jax.eval_shape(lambda s, r: pieces.train(s, r, jnp.float32(1.0)), state, rollout_shape()))
+        return (state, env_states, raw_obs, obs_stats, zeros, zeros, loop_key, episode_physics.first(key, n_envs), last)
+
+    def rollout(carry, index, physics):
+        state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn, last = carry
+        (_, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key, drawn), (batch, done, finished) = (
+            jax.lax.scan(lambda c, _: env_step(c, physics),
+                         (state.params, env_states, raw_obs, obs_stats, state.return_stats, discounted,
+                          episode_returns, key, drawn), None, length=n_steps))
+        progress = 1.0 - (index + 1).astype(jnp.float32) * (n_envs * n_steps) / total_timesteps
+        state, metrics = pieces.train(state.replace(obs_stats=obs_stats, return_stats=return_stats), batch, progress)
+        episodes = done.sum()
+        mean_return = jnp.where(episodes > 0, (finished * done).sum() / jnp.maximum(episodes, 1), jnp.nan)
+        # This rollout's episodes were logged before its update: the metrics of the update before.
+        record = episode_record(done, finished, last)
+        last = merge_metrics(last, *trained_metrics((state, metrics)))
+        return ((state, env_states, raw_obs, obs_stats, discounted, episode_returns, key, drawn, last),
+                (mean_return, episodes, record))
+
+    def phase(carry, index, physics, train: bool):
+        return rollout(carry, index, physics)
+
+    steps = (np.arange(n_rollouts) + 1) * n_envs * n_steps
+    return RunProgram(init_state, begin, phase, ((0, n_rollouts, True),), steps, n_envs * n_steps, n_envs=n_envs)
+
+
+def _rollout_step(env: Any, pieces: OnPolicyPieces, reset_many: Any, episode_physics: Any) -> Callable[..., Any]:
+    """One step of the ``n_envs`` envs with the behaviour policy, as a ``lax.scan`` body: the
+    vector env's same-step autoreset, the running statistics, and the rollout's row."""
+    n_envs, config = pieces.n_envs, pieces.normalization
+    # With domain randomisation every env steps at its own episode's physics.
+    step_many = jax.vmap(env.step, in_axes=(0, 0, 0 if episode_physics.randomization else None))
+
+    def env_step(carry, physics):
+        params, env_states, raw_obs, obs_stats, return_stats, discounted, episode_returns, key, drawn = carry
+        key, sample_key, reset_key = jax.random.split(key, 3)
+        obs = policy_obs(obs_stats, raw_obs, config)
+        actions, log_probs = pieces.behaviour(params, obs, sample_key)
+        next_states, next_raw, rewards, terminated, truncated = step_many(
+            env_states, pieces.to_env(actions), episode_physics.current(drawn, physics))
+        done = terminated | truncated
+        reset_states, reset_raw = reset_many(jax.random.split(reset_key, n_envs), physics)
+        env_states = jax.tree.map(lambda r, n: jnp.where(done.reshape(-1, *[1] * (n.ndim - 1)), r, n),
+                                  reset_states, next_states)
+        returned_raw = jnp.where(done[:, None], reset_raw, next_raw)  # what a Gymnasium vector env returns
+        obs_stats = observe(obs_stats, returned_raw, config)
+        train_rewards, discounted, return_stats = scale_rewards(return_stats, discounted, rewards, done, config)
+        finished = episode_returns + rewards
+        step = Rollout(obs=obs, actions=actions, log_probs=log_probs, rewards=train_rewards.astype(jnp.float32),
+                       terminated=terminated, truncated=truncated,
+                       next_obs=policy_obs(obs_stats, next_raw, config))  # the true successor (final obs at an end)
+        carry = (params, env_states, returned_raw, obs_stats, return_stats, discounted,
+                 jnp.where(done, 0.0, finished), key, episode_physics.after(drawn, done))
+        return carry, (step, done, finished)
+
+    return env_step
+
+
+__all__ = ["OffPolicyPieces", "OnPolicyPieces", "Rollout", "RunProgram", "episode_record", "merge_metrics",
+           "no_metrics", "off_policy_program", "on_policy_program", "trained_metrics"]

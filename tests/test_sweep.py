@@ -95,7 +95,7 @@ def test_cells_units_and_ids(tiny_file):
     ]
     units = build_units(experiment.cells())
     # One vmapped fast-path unit per (alpha, penalize) over the seeds; PPO runs on the host loop, alone.
-    assert [(u["kind"], len(u["cells"])) for u in units] == [("fast", 2), ("fast", 2), ("host", 1)]
+    assert [(u.kind, len(u.cells)) for u in units] == [("fast", 2), ("fast", 2), ("host", 1)]
     assert experiment.evaluation.values == (0.8, 1.6) and experiment.evaluation.episodes == 2
 
 
@@ -105,11 +105,11 @@ def test_loop_key_sends_cells_to_the_fast_path_or_the_host_loop(tmp_path):
         "    config: ppo-cartpole\n", "    config: ppo-cartpole\n    loop: jax\n"))
     experiment = load_experiment(path)
     # The file's default sends QR-DQN to the host loop (one unit per cell); PPO's entry takes the fast path.
-    assert [(u["kind"], len(u["cells"])) for u in build_units(experiment.cells())] == [("host", 1)] * 4 + [("fast", 1)]
+    assert [(u.kind, len(u.cells)) for u in build_units(experiment.cells())] == [("host", 1)] * 4 + [("fast", 1)]
     # A non-default loop changes the numbers: it is in the normal form; auto (the default) is not.
     assert {a.get("loop") for a in experiment.to_json()["algos"]} == {"gymnasium", "jax"}
     assert all("loop" not in a for a in load_experiment("cartpole").to_json()["algos"])
-    assert {u["kind"] for u in build_units(load_experiment("pendulum").cells())} == {"fast"}
+    assert {u.kind for u in build_units(load_experiment("pendulum").cells())} == {"fast"}
 
 
 def test_batch_entry_trains_an_entry_in_one_program_and_writes_every_cell(tmp_path):
@@ -117,7 +117,7 @@ def test_batch_entry_trains_an_entry_in_one_program_and_writes_every_cell(tmp_pa
     path.write_text(TINY.replace("    penalize: [both]\n", "    penalize: [both]\n    batch: entry\n"))
     experiment = load_experiment(path)
     # Both alphas' seeds in one vmapped unit; PPO (host loop) alone, as before.
-    assert [(u["kind"], len(u["cells"])) for u in build_units(experiment.cells())] == [("fast", 4), ("host", 1)]
+    assert [(u.kind, len(u.cells)) for u in build_units(experiment.cells())] == [("fast", 4), ("host", 1)]
     assert [a.get("batch") for a in experiment.to_json()["algos"]] == ["entry", None]  # the default is not written
     assert all("batch" not in a for a in load_experiment(REPO / "experiments" / "cartpole.yaml").to_json()["algos"])
     summary = run_sweep(path, tmp_path / "out", executor="inline", progress=False, only=["*qrdqn*"])
@@ -158,7 +158,7 @@ def test_shipped_cartpole_full_and_quick():
     assert {c.seed for c in quick.cells()} == {0, 1} and {c.steps for c in quick.cells()} == {30_000}
     assert len(quick.evaluation.values) == 8 and quick.evaluation.episodes == 10
     # Two programs in all, one per worker: PPO's two seeds, and QR-DQN's six cells, on 64 x 64 layers.
-    assert [(u["kind"], len(u["cells"])) for u in build_units(quick.cells())] == [("fast", 2), ("fast", 6)]
+    assert [(u.kind, len(u.cells)) for u in build_units(quick.cells())] == [("fast", 2), ("fast", 6)]
     assert {c.config for c in quick.cells()} == {"cartpole-small", "ppo-cartpole-small"}
     assert "2 of 5 seeds" in quick.tier_description
 
@@ -388,3 +388,18 @@ algos:
     table = read_table(out)
     assert set(table["cell_id"]) == {"CartPole-v1__qrdqn__cartpole__a0__both__s0", "CartPole-v1__qrdqn__cartpole__a0__both__s1"}
     assert len(table) == 2 * 2 * 2
+
+
+def test_work_units_are_typed_and_hold_the_experiments_cells():
+    from robustdrl.experiments.worker import WorkUnit
+
+    cells = load_experiment("cartpole").cells()
+    units = build_units(cells, checkpoint_every=500)
+    assert all(isinstance(u, WorkUnit) and u.checkpoint_every == 500 for u in units)
+    # Every cell once, as the experiment's own Cell value.
+    assert sorted(i for u in units for i in u.cell_ids) == sorted(c.cell_id for c in cells)
+    assert {c.cell_id: c for u in units for c in u.cells} == {c.cell_id: c for c in cells}
+    with pytest.raises(ValueError, match="host .one cell."):
+        WorkUnit("host", tuple(cells[:2]))
+    with pytest.raises(ValueError, match="a work unit is fast"):
+        WorkUnit("vmapped", tuple(cells[:1]))

@@ -114,15 +114,15 @@ def project(cells: list[Cell], workers: int, costs: dict[str, Any] | None = None
     free_at = [0.0] * max(workers, 1)
     unknown = []
     by_id = {cell.cell_id: cell for cell in cells}
-    units = [u for u in build_units(cells) if any(c["cell_id"] not in finished for c in u["cells"])]
+    units = [u for u in build_units(cells) if set(u.cell_ids) - set(finished)]
     for unit in units:
-        members = [by_id[c["cell_id"]] for c in unit["cells"]]
+        members = [by_id[cell_id] for cell_id in unit.cell_ids]
         seconds = [cell_seconds(cell, costs) for cell in members]
         unknown += [cell.cell_id for cell, s in zip(members, seconds, strict=True) if s is None]
         known = [s for s in seconds if s is not None]
         if known:
             heapq.heappush(free_at, heapq.heappop(free_at) + sum(known) * slowdown)
-    pending = sum(1 for u in units for c in u["cells"] if c["cell_id"] not in finished)
+    pending = sum(1 for u in units for cell_id in u.cell_ids if cell_id not in finished)
     return Projection(max(free_at), pending, workers, cores, tuple(unknown), costs.get("machine", "an unnamed CPU"))
 
 

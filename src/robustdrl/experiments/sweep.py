@@ -44,6 +44,7 @@ from robustdrl.experiments.worker import (
     SET_FILE,
     STAGING_PREFIX,
     WORKER_ENV,
+    WorkUnit,
     configure_worker,
     is_complete,
     run_unit,
@@ -89,7 +90,7 @@ class SweepSummary:
 # ----------------------------------------------------------------------------------------------
 
 
-def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[dict[str, Any]]:
+def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[WorkUnit]:
     """Deterministic work units, in the cells' order: fast-path cells grouped over seeds by
     (env, algo, config, label, steps, overrides, risk, α, penalize, randomisation, loop), or with
     ``batch: entry`` over α and penalize as well; every other cell alone.
@@ -97,21 +98,21 @@ def build_units(cells: list[Cell], checkpoint_every: int | None = None) -> list[
     The grouping depends only on the experiment, never on the executor or on which cells are already
     finished, so a cell is always trained in the same vmapped batch and gives the same numbers.
     """
-    units: list[dict[str, Any]] = []
-    groups: dict[tuple, dict[str, Any]] = {}
-    for cell in cells:
+    order: list[tuple | int] = []
+    groups: dict[tuple | int, list[Cell]] = {}
+    for index, cell in enumerate(cells):
+        key: tuple | int = index  # a host cell alone
         if takes_fast_path(cell.algo, cell.env, cell.loop):  # the training rule (robustdrl.loops)
             per_cell = () if cell.batch == "entry" else (cell.alpha, cell.penalize)
             key = (cell.env, cell.algo, cell.config, cell.label, cell.steps,
                    json.dumps(cell.overrides, sort_keys=True), cell.risk, *per_cell,
                    json.dumps(cell.randomize, sort_keys=True), cell.loop, cell.batch)
-            if key not in groups:
-                groups[key] = {"kind": "fast", "cells": [], "checkpoint_every": checkpoint_every}
-                units.append(groups[key])
-            groups[key]["cells"].append(cell.to_json())
-        else:
-            units.append({"kind": "host", "cells": [cell.to_json()], "checkpoint_every": checkpoint_every})
-    return units
+        if key not in groups:
+            groups[key] = []
+            order.append(key)
+        groups[key].append(cell)
+    return [WorkUnit("host" if isinstance(key, int) else "fast", tuple(groups[key]), checkpoint_every)
+            for key in order]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -146,18 +147,18 @@ def _init_local_worker(counter: Any, pin: bool, parent: int) -> None:
     configure_worker(core)
 
 
-def _unit_failure(unit: dict[str, Any], cells_dir: Path, message: str) -> list[dict[str, Any]]:
+def _unit_failure(unit: WorkUnit, cells_dir: Path, message: str) -> list[dict[str, Any]]:
 
     statuses = []
-    for cell in unit["cells"]:
-        if is_complete(cells_dir / cell["cell_id"]):
+    for cell_id in unit.cell_ids:
+        if is_complete(cells_dir / cell_id):
             continue
-        write_error(cells_dir, cell["cell_id"], message + "\n")
-        statuses.append({"cell_id": cell["cell_id"], "ok": False, "error": message})
+        write_error(cells_dir, cell_id, message + "\n")
+        statuses.append({"cell_id": cell_id, "ok": False, "error": message})
     return statuses
 
 
-def run_local(units: list[dict[str, Any]], cells_dir: Path, workers: int) -> Iterator[list[dict[str, Any]]]:
+def run_local(units: list[WorkUnit], cells_dir: Path, workers: int) -> Iterator[list[dict[str, Any]]]:
     """A ``spawn`` process pool of ``workers`` single-threaded XLA processes, one core each when
     there are no more workers than cores (docs/design.md §5)."""
     import multiprocessing
@@ -210,7 +211,7 @@ def _stop_local_workers(pool: Any, signum: int) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-def run_inline(units: list[dict[str, Any]], cells_dir: Path) -> Iterator[list[dict[str, Any]]]:
+def run_inline(units: list[WorkUnit], cells_dir: Path) -> Iterator[list[dict[str, Any]]]:
     """Every unit in this process, one after another: no worker to start, for small sweeps and
     debugging. The cells run with this process's XLA threads, not a worker's single thread, so
     their last float bits can differ from a pool's."""
@@ -219,7 +220,7 @@ def run_inline(units: list[dict[str, Any]], cells_dir: Path) -> Iterator[list[di
         yield run_unit(unit, str(cells_dir))
 
 
-def run_ray(units: list[dict[str, Any]], cells_dir: Path, workers: int,
+def run_ray(units: list[WorkUnit], cells_dir: Path, workers: int,
             address: str | None) -> Iterator[list[dict[str, Any]]]:
     """The same units as Ray tasks (one CPU each), on the cluster at ``address`` or on a local Ray
     instance with ``workers`` CPUs. On a cluster, ``--out`` must be on a filesystem every node sees
@@ -393,8 +394,8 @@ def _prepare_out(experiment: Experiment, out: Path) -> None:
         runs.atomic_write_json(target, spec)
 
 
-def _unit_order(unit: dict[str, Any]) -> int:
-    return min(c["seed"] for c in unit["cells"])
+def _unit_order(unit: WorkUnit) -> int:
+    return min(cell.seed for cell in unit.cells)
 
 
 def select_cells(experiment: Experiment, only: Sequence[str] = ()) -> list[Cell]:
@@ -542,18 +543,18 @@ def _check_executor(executor: str, workers: int | None, address: str | None) -> 
     return workers
 
 
-def _plan(experiment: Experiment, out: Path, selected: list[Cell]) -> tuple[list[dict[str, Any]], SweepSummary, int]:
+def _plan(experiment: Experiment, out: Path, selected: list[Cell]) -> tuple[list[WorkUnit], SweepSummary, int]:
     """The units still to run (those with an unfinished selected cell), seed-major, the summary so
     far and the number of cells to run."""
     cells_dir = out / "cells"
     cells = experiment.cells()
     finished = {c.cell_id for c in cells if is_complete(cells_dir / c.cell_id)}
-    units = [u for u in build_units(selected, experiment.checkpoint_every) if any(c["cell_id"] not in finished for c in u["cells"])]
+    units = [u for u in build_units(selected, experiment.checkpoint_every) if set(u.cell_ids) - set(finished)]
     # Seed-major order (stable): a sweep stopped part-way has whole seeds of every variant
     # rather than every seed of the first variants. Units are independent, so the order
     # changes no cell's numbers.
     units.sort(key=_unit_order)
-    todo = sum(1 for u in units for c in u["cells"] if c["cell_id"] not in finished)
+    todo = sum(1 for u in units for cell_id in u.cell_ids if cell_id not in finished)
     return units, SweepSummary(out, len(cells), len(finished), 0), todo
 
 

@@ -125,6 +125,7 @@ def test_unknown_option_is_one_line(capsys):
     one_line_error(capsys)
 
 
+@pytest.mark.slow  # compiles several programs: the second tier (the default tier stays under 5 min cold)
 def test_loop_jax_trains_ppo_on_the_fast_path(tmp_path, capsys):
     out = tmp_path / "ppo"
     args = ["train", "--algo", "ppo", "--env", "CartPole-v1", "--steps", "64", "--loop", "jax", "--out", str(out),

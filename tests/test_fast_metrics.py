@@ -70,6 +70,7 @@ def test_ppo_rows_count_each_envs_steps():
     assert all(np.isfinite(row["exploration"]) for row in rows if row["step"] > 128)
 
 
+@pytest.mark.slow  # compiles several programs: the second tier (the default tier stays under 5 min cold)
 def test_rarl_rows_keep_each_players_latest_losses():
     result = train_many("rarl", "Pendulum-v1", "rarl", seeds=[0], total_timesteps=1000, alternate_every=200,
                         learning_starts=200, batch_size=32, actor_hidden=[16], critic_hidden=[16],

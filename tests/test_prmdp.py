@@ -85,6 +85,7 @@ def test_each_player_steps_on_its_share_of_the_value():
     assert not moved(state, still, "adversary_params")
 
 
+@pytest.mark.slow  # compiles several programs: the second tier (the default tier stays under 5 min cold)
 def test_at_alpha_zero_it_trains_the_protagonist_nr_mdp_trains():
     """Neither game lets the adversary act at α = 0: the same seed gives the same protagonist and critics."""
     kw = dict(seed=3, mix_alpha=0.0, protagonist_steps=10, **TINY)
@@ -116,6 +117,7 @@ def test_learn_save_load_and_metrics(tmp_path):
     assert np.isfinite(model.metrics[-1]["mixture_q"])
 
 
+@pytest.mark.slow  # compiles several programs: the second tier (the default tier stays under 5 min cold)
 def test_fast_path_trains_on_native_pendulum():
     from robustdrl.fastpath import FAST_ALGOS, train_many
 

@@ -77,6 +77,7 @@ def test_host_loop_and_fast_path_draw_alike():
         assert float(drawn["masscart"]) == 2.0 and float(drawn["total_mass"]) == pytest.approx(2.1)
 
 
+@pytest.mark.slow  # compiles several programs: the second tier (the default tier stays under 5 min cold)
 def test_fast_path_trains_at_the_drawn_physics():
     kwargs = dict(seeds=[0, 1], alphas=[0.0], total_timesteps=640, learning_starts=256, hidden=[16])
     constant = train_many("qrdqn", "CartPole-v1", "cartpole", env_params={"pole_length": 2.0}, **kwargs)
@@ -156,6 +157,7 @@ def test_experiment_files_carry_randomisation_into_their_cells(tmp_path):
         load_experiment(path)
 
 
+@pytest.mark.slow  # compiles several programs: the second tier (the default tier stays under 5 min cold)
 def test_a_sweep_reports_the_randomised_agent_as_its_own_row(tmp_path):
     from robustdrl.experiments import run_sweep
     from robustdrl.report import make_report

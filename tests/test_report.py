@@ -221,6 +221,7 @@ def test_every_alpha_is_compared_with_alpha_zero_under_holm():
     assert [row["verdict"] for row in family.rows()] == ["better", "better"]
 
 
+@pytest.mark.slow  # compiles several programs: the second tier (the default tier stays under 5 min cold)
 def test_quick_and_named_tiers_say_how_they_depart_from_the_paper():
     from robustdrl.experiments import load_experiment
     from robustdrl.report import _tier_description

@@ -71,6 +71,7 @@ nav:
       - HalfCheetah: results/halfcheetah.md
       - Uncertainty sets: results/uncertainty_sets.md
       - "The field's protocol": results/field_protocol.md
+      - "InvertedPendulum-2: the budget": results/invertedpendulum.md
       - "Uncertainty sets: worst cases": results/uncertainty_sets/worst_cases.md
       - CartPole report: results/cartpole_report.md
       - Acrobot report: results/acrobot_report.md

@@ -52,10 +52,10 @@ quick:
   values: [1.0, 3.0]
   episodes: 2
 tiers:
-  # The pilot's 60k-step curves: eight agents level off at 1000 (the rolling 10-episode training
-  # return stays >= 950 from 20k-58k steps); M2TD3 (m2td3-sb3) reaches 1000 and falls back, RARL
-  # (TC-RMDP's settings: lr 3e-4, 25k uniform steps) is still near 40. This tier runs the pilot
-  # at 150k steps (run it with --only for those two) to see where they level off.
+  # The pilot's 60k-step curves (docs/results/invertedpendulum.md): eight agents level off at
+  # 1000; M2TD3 (m2td3-sb3) climbs to a rolling mean of about 470 near 24k steps and falls back to
+  # about 80, RARL (TC-RMDP's settings: lr 3e-4, 25k uniform steps) is still near 50. This tier
+  # runs the pilot at 150k steps (run it with --only for those two) to see where they level off.
   long:
     description: >-
       The pilot at 150k steps instead of 60k, for the agents whose 60k-step curves had not

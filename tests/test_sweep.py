@@ -403,3 +403,52 @@ def test_work_units_are_typed_and_hold_the_experiments_cells():
         WorkUnit("host", tuple(cells[:2]))
     with pytest.raises(ValueError, match="a work unit is fast"):
         WorkUnit("vmapped", tuple(cells[:1]))
+
+
+PERTURBED = """
+name: perturbed
+description: an observation-noise axis
+envs: [CartPole-v1]
+seeds: [0, 1]
+steps: 640
+evaluation:
+  param: obs_noise
+  values: [0.0, 0.1]
+  episodes: 2
+algos:
+  - algo: qrdqn
+    config: cartpole
+    alpha: [1]
+    overrides: {learning_starts: 256, hidden: [16]}
+"""
+
+
+def test_a_perturbation_is_an_experiments_axis_on_either_loop(tmp_path):
+    path = tmp_path / "perturbed.yaml"
+    path.write_text(PERTURBED)
+    experiment = load_experiment(path)
+    assert [u.kind for u in build_units(experiment.cells())] == ["fast"]  # trained vmapped, evaluated on Gymnasium
+    run_sweep(experiment, tmp_path / "out", executor="inline", progress=False)
+    table = pd.read_csv(tmp_path / "out" / "results.csv")
+    assert set(table["param"]) == {"obs_noise"} and sorted(set(table["value"])) == [0.0, 0.1]
+    assert len(table) == 2 * 2 * 2
+    # Strength 0 is the agent's unperturbed episodes, bit for bit.
+    from robustdrl import load
+
+    agent = load(tmp_path / "out" / "cells" / "CartPole-v1__qrdqn__cartpole__a1__both__s1")
+    clean = agent.evaluate(episodes=2, seed=0)["returns"]
+    assert table[(table["seed"] == 1) & (table["value"] == 0.0)]["return"].tolist() == clean
+
+
+@pytest.mark.parametrize(("param", "values", "needle"), [
+    ("obs_noise", "[0.0, -0.1]", "evaluation.values[1]: obs_noise=-0.1 is outside its valid range"),
+    ("action_noise", "[0.0, 0.1]", "action_noise needs continuous (Box) actions"),
+    ("adversary_mix", "[0.0, 0.1]", "needs a trained adversary, which an experiment file does not name"),
+])
+def test_bad_perturbation_axes_in_a_file_are_refused_in_one_line(tmp_path, param, values, needle):
+    path = tmp_path / "bad.yaml"
+    path.write_text(PERTURBED.replace("param: obs_noise", f"param: {param}").replace("values: [0.0, 0.1]",
+                                                                                   f"values: {values}"))
+    with pytest.raises(InvalidInputError) as info:
+        load_experiment(path)
+    assert needle in str(info.value) and "\n" not in str(info.value)

@@ -46,12 +46,11 @@ import pandas as pd
 
 from robustdrl.agents.base import agent_class
 from robustdrl.compare import MIN_CI_SEEDS, Family, compare, cross_fitted_min, seed_interval
-from robustdrl.envs.params import nominal_value
 from robustdrl.errors import InvalidInputError
 from robustdrl.evaluation import coordinate_columns, with_risk_column
 from robustdrl.experiments.spec import load_experiment
 from robustdrl.experiments.sweep import rebuild_tables
-from robustdrl.plots import plot_heatmap, plot_robustness, read_results
+from robustdrl.plots import nominal_value, plot_heatmap, plot_robustness, read_results
 from robustdrl.protocol import grid_scores, interval_note, protocol_summary, summary_markdown
 from robustdrl.risk import DEFAULT_RISK, risk_label
 from robustdrl.runs import atomic_write_bytes, atomic_write_text
@@ -70,7 +69,8 @@ ABLATION_MODES = ("train", "test", "both")
 
 
 def nominal_grid_value(env: str, param: str, values: np.ndarray) -> float:
-    """The grid value closest to the parameter's nominal (training) value; the middle one if unknown."""
+    """The grid value closest to the parameter's nominal (training) value (0 for an action or
+    observation perturbation); the middle one if unknown."""
 
     grid = np.unique(np.asarray(values, np.float64))
     target = nominal_value(str(env), str(param))

@@ -80,6 +80,7 @@ from robustdrl.evaluation import parse_values
 from robustdrl.experiments.files import find_experiment, shipped_experiments
 from robustdrl.fastpath import FAST_ALGOS
 from robustdrl.loops import LOOPS, takes_fast_path
+from robustdrl.perturb import ADVERSARIES, PERTURBATIONS, check_space, is_perturbation
 from robustdrl.randomize import make_randomization
 from robustdrl.risk import DEFAULT_RISK, RISK_MEASURES, check_risk_param
 from robustdrl.search import plan_budget
@@ -511,7 +512,28 @@ def _check_loop(check: _Checker, spec: AlgoSpec, key: str, env_id: str) -> None:
                    f"or batch {DEFAULT_BATCH}")
 
 
+def _check_perturbation_grid(check: _Checker, env: Any, env_id: str, param: str, key: str,
+                             grid: Sequence[float]) -> None:
+    """An action or observation perturbation as the evaluation axis: its values in range and the
+    env's spaces able to take it; the trained-adversary axes need an adversary no file names."""
+    if param in ADVERSARIES:
+        check.fail("evaluation.param", f"{param} needs a trained adversary, which an experiment file does not name; "
+                   "evaluate the cells with robustdrl evaluate --adversary RUN")
+    try:
+        check_space(param, env, env_id)
+    except InvalidInputError as exc:
+        check.fail("evaluation.param", str(exc))
+    for j, value in enumerate(grid):
+        try:
+            PERTURBATIONS[param].check(value)
+        except InvalidInputError as exc:
+            check.fail(f"{key}[{j}]", str(exc))
+
+
 def _check_grid(check: _Checker, env: Any, env_id: str, env_key: str, param: str, key: str, grid: Sequence[float]) -> None:
+    if is_perturbation(param):
+        _check_perturbation_grid(check, env, env_id, param, key, grid)
+        return
     if not env.family.specs:
         check.fail(env_key, f"{env_id} has no perturbable parameters to evaluate on")
     if env.family.spec(param) is None:

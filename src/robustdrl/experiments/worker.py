@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
+
 from robustdrl import runs, signals
 from robustdrl.agents.base import agent_class
 from robustdrl.checkpoint import (
@@ -39,6 +41,7 @@ from robustdrl.envs.params import get_uncertainty_set
 from robustdrl.evaluation import evaluate_robustness
 from robustdrl.experiments.spec import DEFAULT_CHECKPOINT_EVERY, Cell
 from robustdrl.fastpath import AgentSpec, evaluate_many, train_many
+from robustdrl.perturb import is_perturbation
 from robustdrl.risk import DEFAULT_RISK
 from robustdrl.search import worst_case_search
 
@@ -194,7 +197,12 @@ def _fast_unit(unit: WorkUnit, cells_path: Path, started: float) -> list[dict[st
                         checkpoint=partial / CHECKPOINT_FILE,
                         checkpoint_every=unit.checkpoint_every or DEFAULT_CHECKPOINT_EVERY, **first.overrides)
     ev = first.evaluation
-    table = evaluate_many(result, ev.param, list(ev.values), episodes=ev.episodes, seed=ev.seed)
+    if is_perturbation(ev.param):  # perturbed episodes run on the Gymnasium loop, agent by agent
+        table = pd.concat([evaluate_robustness(result.to_agent(i), first.env, ev.param, list(ev.values),
+                                               episodes=ev.episodes, seed=ev.seed) for i in range(len(cells))],
+                          ignore_index=True)
+    else:
+        table = evaluate_many(result, ev.param, list(ev.values), episodes=ev.episodes, seed=ev.seed)
     seconds = (time.perf_counter() - started) / len(cells)
     statuses = []
     for index, cell in enumerate(cells):

@@ -157,12 +157,15 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, default=Path("results/perturbations"))
     parser.add_argument("--models", default="*", help="only the models matching this glob, e.g. 'hopper/tqc-*'")
     parser.add_argument("--page", type=Path, help="also write this markdown page (its figures beside it)")
+    parser.add_argument("--page-only", action="store_true",
+                        help="evaluate nothing: the figures and the page from the grids already written")
     args = parser.parse_args(argv)
     for experiment in args.experiments:
         folder = args.out / experiment
         folder.mkdir(parents=True, exist_ok=True)
         names = [n for n in list_pretrained(experiment) if fnmatch.fnmatch(n.removeprefix("pretrained:"), args.models)]
-        paths = [p for name in names for p in evaluate_model(name, folder, args.episodes)]
+        paths = (sorted(folder.glob("*.csv")) if args.page_only
+                 else [p for name in names for p in evaluate_model(name, folder, args.episodes)])
         plot_robustness(read_grids(experiment, paths), args.out / f"{experiment}.png")
         print(f"{experiment}: {len(paths)} grids, figure {args.out / f'{experiment}.png'}", flush=True)
     if args.page is not None:

@@ -129,14 +129,18 @@ def write_page(out: Path, experiments: list[str], page: Path, episodes: int) -> 
     atomic_write_text(page, "\n".join(lines).rstrip("\n") + "\n")
 
 
-def randomize_text(randomize: object) -> str:
-    """A model's training randomisation as the figures' legends name it ("" without one)."""
+def randomize_text(randomize: object, env_id: str) -> str:
+    """A model's training randomisation as the figures' legends name it: the named set whose box it
+    is ("over hopper-2d"), else "DR"; "" without one."""
     if not randomize:
         return ""
-    if isinstance(randomize, dict):
-        return " ".join(f"{k}={v[0]:g}:{v[1]:g}" if isinstance(v, list) and len(v) == 2 else f"{k}={v}"
-                        for k, v in randomize.items())
-    return str(randomize)
+    from robustdrl.envs.params import uncertainty_sets
+
+    box = {k: tuple(v) for k, v in randomize.items()} if isinstance(randomize, dict) else None
+    for named in uncertainty_sets(env_id):
+        if box is not None and box == {name: (low, high) for name, low, high in named.bounds}:
+            return named.name
+    return "DR"
 
 
 def read_grids(experiment: str, paths: list[Path]) -> pd.DataFrame:
@@ -146,7 +150,7 @@ def read_grids(experiment: str, paths: list[Path]) -> pd.DataFrame:
     for path in paths:
         model = path.name.split("__")[0]
         run = pretrained_info(f"pretrained:{experiment}/{model}")["run"]
-        frames.append(pd.read_csv(path).assign(model=model, randomize=randomize_text(run.get("randomize"))))
+        frames.append(pd.read_csv(path).assign(model=model, randomize=randomize_text(run.get("randomize"), run["env_id"])))
     return pd.concat(frames, ignore_index=True)
 
 

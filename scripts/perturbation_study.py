@@ -63,7 +63,7 @@ def evaluate_model(name: str, folder: Path, episodes: int) -> list[Path]:
 
 PAGE_HEAD = """# Under perturbed actions and observations
 
-Every shipped model, evaluated (not trained) under three perturbations of
+The shipped models each section's tables list, evaluated (not trained) under three perturbations of
 [robustdrl.perturb](../usage.md#action-and-observation-perturbations), at four strengths each:
 `action_noise` (Gaussian, in half-widths of the action box) or, for discrete actions,
 `action_replace_prob` (a uniform action with this probability); `obs_noise` (Gaussian, in the

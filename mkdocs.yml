@@ -72,6 +72,7 @@ nav:
       - Uncertainty sets: results/uncertainty_sets.md
       - "The field's protocol": results/field_protocol.md
       - "InvertedPendulum-2: the budget": results/invertedpendulum.md
+      - "Perturbed actions and observations": results/perturbations.md
       - "Uncertainty sets: worst cases": results/uncertainty_sets/worst_cases.md
       - CartPole report: results/cartpole_report.md
       - Acrobot report: results/acrobot_report.md

@@ -172,3 +172,13 @@ def test_a_sweep_reports_the_randomised_agent_as_its_own_row(tmp_path):
     report = (make_report(tmp_path / "out") / "report.md").read_text()
     assert "| CartPole-v1 | pole_length | qrdqn + DR pole_length=0.5:2 | 0 | both | 1 |" in report
     assert "| CartPole-v1 | pole_length | qrdqn | 0 | both | 1 |" in report
+
+
+def test_tables_name_a_named_set_by_its_name_and_a_box_by_its_bounds(tmp_path):
+    from robustdrl.experiments.sweep import _randomize_text
+
+    hopper = {c.label: c for c in load_experiment("hopper", tier="cpu").cells() if c.randomize}
+    assert _randomize_text(hopper["dr-hopper-2d"]) == "hopper-2d"
+    path = tmp_path / "dr.yaml"
+    path.write_text(EXPERIMENT.format(randomize="{pole_length: '0.5:2.0'}"))
+    assert [_randomize_text(c) for c in load_experiment(path).cells()] == ["", "pole_length=0.5:2"]

@@ -333,9 +333,14 @@ def _search_row(cell: Cell, data: dict[str, Any]) -> dict[str, Any]:
 
 
 def _randomize_text(cell: Cell) -> str:
-    """The cell's training distribution as the tables show it ("" for fixed physics)."""
+    """The cell's training distribution as the tables show it: a named set by its name
+    ("hopper-2d"), any other box by its bounds ("pole_length=0.5:2"); "" for fixed physics."""
 
-    return make_randomization(cell.randomize, None).describe() if cell.randomize else ""
+    if not cell.randomize:
+        return ""
+    if isinstance(cell.randomize, str):
+        return cell.randomize  # a named uncertainty set (the file's checks have found it)
+    return make_randomization(cell.randomize, None).describe()
 
 
 def rebuild_set_results(cells: list[Cell], set_name: str | None, out: Path) -> None:

@@ -83,6 +83,7 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     rows = []
     fig, ax = plt.subplots(figsize=(8.0, 4.6), constrained_layout=True)
+    ax.set_prop_cycle(color=plt.cm.tab20.colors)  # up to 20 curves, each its own colour
     for cell, metrics, seconds in read_cells(args.folders):
         steps = metrics["step"].to_numpy(np.float64)
         rolling = metrics["episode_return"].rolling(WINDOW, min_periods=1).mean().to_numpy(np.float64)

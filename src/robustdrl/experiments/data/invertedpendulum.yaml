@@ -61,3 +61,15 @@ tiers:
       The pilot at 150k steps instead of 60k, for the agents whose 60k-step curves had not
       levelled off (M2TD3 and RARL).
     steps: 150000
+  # The comparison: 10 seeds per agent at 100k steps, the same for all. Eight agents' curves level
+  # off by 58k steps in the pilot; M2TD3 and RARL do not by 150k (long tier), so at any budget this
+  # machine affords they are reported with their curves as not having learned.
+  study:
+    description: >-
+      Ten seeds per agent at 100k steps (the pilot: one seed at 60k), evaluated at eight pole-mass
+      scales with 20 episodes each; the field's protocol over invertedpendulum-2d follows with
+      robustdrl protocol invertedpendulum-2d.
+    seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
+    steps: 100000
+    values: [0.2, 0.6, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    episodes: 20

@@ -171,7 +171,7 @@ def test_the_tables_go_into_the_page_between_their_markers(study):
 
 
 def test_bad_input_is_refused_in_one_line(tmp_path):
-    with pytest.raises(InvalidInputError, match="unknown set 'hopper-9d'; the field's sets: hopper-1d, ") as info:
+    with pytest.raises(InvalidInputError, match="unknown set 'hopper-9d'; the field's sets: invertedpendulum-1d, invertedpendulum-2d, hopper-1d, ") as info:
         field.run_field_protocol("hopper-9d", tmp_path, tmp_path / "out")
     assert "\n" not in str(info.value) and "pendulum-2d" in str(info.value)
     with pytest.raises(InvalidInputError, match="results folder .* does not exist"):

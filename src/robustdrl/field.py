@@ -86,9 +86,14 @@ STUDIES = {
     # The Pendulum study (experiments/pendulum.yaml, 10 seeds) evaluates every cell on pendulum-2d itself.
     "Pendulum": Study("pendulum", None, "pendulum", FIELD_AGENTS, sweep_sets=("pendulum-2d",)),
     "HalfCheetah": Study("halfcheetah", "cpu", "halfcheetah-cpu", ("SAC", "TQC α = 0", "TQC α = 0.5", "TQC α = 2")),
+    # The InvertedPendulum-2 comparison (experiments/invertedpendulum.yaml, its study tier: 10 seeds
+    # per agent at 100k steps; docs/results/invertedpendulum.md for how the budget was chosen).
+    "InvertedPendulum": Study("invertedpendulum", "study", "invertedpendulum-study",
+                              ("TD3", "TD3 + DR", "SAC", "TQC α = 0", "TQC α = 2", "TQC α = 5", "TQC α = 2 + DR",
+                               "M2TD3", "RARL", "NR-MDP")),
 }
 # The named sets (robustdrl.envs.params.UNCERTAINTY_SETS) of the studies' envs, in that table's order.
-FIELD_SETS = ("hopper-1d", "hopper-2d", "hopper-3d", "walker2d-1d", "walker2d-2d", "walker2d-3d", "halfcheetah-1d",
+FIELD_SETS = ("invertedpendulum-1d", "invertedpendulum-2d", "hopper-1d", "hopper-2d", "hopper-3d", "walker2d-1d", "walker2d-2d", "walker2d-3d", "halfcheetah-1d",
               "halfcheetah-2d", "halfcheetah-3d", "pendulum-2d")
 
 # The headline family of each set's worst-case verdicts, named before the results: the paper's
@@ -102,6 +107,10 @@ HEADLINES: dict[str, list[tuple[str, str]]] = {
     "halfcheetah-2d": [("TQC α = 0.5", "TQC α = 0"), ("TQC α = 2", "TQC α = 0")],
 }
 HEADLINES["walker2d-3d"], HEADLINES["halfcheetah-3d"] = HEADLINES["walker2d-2d"], HEADLINES["halfcheetah-2d"]
+# InvertedPendulum-2 has no TQC α = 0 + DR; its family takes the action-robust NR-MDP and RARL in
+# its place (five comparisons: at 10 seeds the smallest permutation p is about 1e-5).
+HEADLINES["invertedpendulum-2d"] = [("TQC α = 2 + DR", other)
+                                    for other in ("M2TD3", "TD3 + DR", "TQC α = 2", "RARL", "NR-MDP")]
 # A controller that knows the physics at every point (scripts/pendulum_optimum.py): the heatmap's
 # last panel where OUT holds its grid.
 OPTIMUM_FILES = {"pendulum-2d": "pendulum-2d_optimum.csv"}

@@ -34,18 +34,25 @@ def player_losses(folder: Path) -> pd.DataFrame:
 
 
 def main(folders: list[str]) -> int:
-    lines = None
+    """One row per (run, player); one column per 25k-step bin of any run, empty where a run has no
+    training in that bin (a run whose updates start later)."""
+    tables = {}
     for folder in sorted(folders):
         rows = player_losses(Path(folder))
         rows["bin"] = (rows["step"] // BIN) * BIN // 1000
-        table = rows.groupby(["player", "bin"])["loss"].median().unstack("bin")
-        if lines is None:
-            lines = ["| run | player | " + " | ".join(f"{b}k–{b + BIN // 1000}k" for b in table.columns) + " |",
-                     "| --- | --- |" + " ---: |" * len(table.columns)]
+        tables[folder] = rows.groupby(["player", "bin"])["loss"].median().unstack("bin")
+    if not tables:
+        print("no run folders")
+        return 0
+    bins = sorted({b for table in tables.values() for b in table.columns})
+    lines = ["| run | player | " + " | ".join(f"{b}k–{b + BIN // 1000}k" for b in bins) + " |",
+             "| --- | --- |" + " ---: |" * len(bins)]
+    for folder, table in tables.items():
         for player in ("protagonist", "adversary"):
-            values = " | ".join(f"{v:.0f}" for v in table.loc[player])
-            lines.append(f"| {Path(folder).name} | {player} | {values} |")
-    print("\n".join(lines or ["no run folders"]))
+            values = " | ".join(f"{table.loc[player, b]:.0f}" if b in table.columns and not np.isnan(table.loc[player, b])
+                                else "" for b in bins)
+            lines.append(f"| {Path(folder).parent.parent.name}/{Path(folder).name} | {player} | {values} |")
+    print("\n".join(lines))
     return 0
 
 

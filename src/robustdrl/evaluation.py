@@ -194,13 +194,14 @@ def evaluate_policy(policy: Any, env_id: str, episodes: int = 20, seed: int = 0,
         policy = Agent.load(policy)
     batch_policy, meta = as_batch_policy(policy)
     params, perturbations = split_params(dict(env_params or {}))
+    opponent = adversary_for(policy, perturbations, adversary)  # loaded once, if a run folder
     probe = make_env(env_id, **params)  # validate id and params before building the other envs
     try:
         _check_fits(policy, probe, env_id)
-        check_perturbations({k: [v] for k, v in perturbations.items()}, probe, env_id, policy, adversary)
+        check_perturbations({k: [v] for k, v in perturbations.items()}, probe, env_id, policy, opponent)
     finally:
         probe.close()
-    attacks, opponent = attacks_for(policy, perturbations), adversary_for(policy, perturbations, adversary)
+    attacks = attacks_for(policy, perturbations)
     returns, lengths = run_episodes(
         batch_policy, [lambda: perturb_env(make_env(env_id, **params), perturbations, attacks, opponent)
                        for _ in range(episodes)],
@@ -456,6 +457,7 @@ def evaluate_robustness(policy: Any, env_id: str | None, param: str | Mapping[st
     axes = _check_axes(param, values)
     policy, env_id, env_params = _resolve_policy(policy, env_id, env_params)
     fixed = {k: v for k, v in env_params.items() if k not in axes}
+    adversary = adversary_for(policy, [*axes, *fixed], adversary)  # loaded once, if a run folder
     check_physics(policy, env_id, fixed, axes, adversary)
     _, meta = as_batch_policy(policy)
     seeds = [seed + i for i in range(episodes)]

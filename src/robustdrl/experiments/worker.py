@@ -197,10 +197,10 @@ def _fast_unit(unit: WorkUnit, cells_path: Path, started: float) -> list[dict[st
                         checkpoint=partial / CHECKPOINT_FILE,
                         checkpoint_every=unit.checkpoint_every or DEFAULT_CHECKPOINT_EVERY, **first.overrides)
     ev = first.evaluation
+    agents = [result.to_agent(index) for index in range(len(cells))]
     if is_perturbation(ev.param):  # perturbed episodes run on the Gymnasium loop, agent by agent
-        table = pd.concat([evaluate_robustness(result.to_agent(i), first.env, ev.param, list(ev.values),
-                                               episodes=ev.episodes, seed=ev.seed) for i in range(len(cells))],
-                          ignore_index=True)
+        table = pd.concat([evaluate_robustness(agent, first.env, ev.param, list(ev.values), episodes=ev.episodes,
+                                               seed=ev.seed) for agent in agents], ignore_index=True)
     else:
         table = evaluate_many(result, ev.param, list(ev.values), episodes=ev.episodes, seed=ev.seed)
     seconds = (time.perf_counter() - started) / len(cells)
@@ -208,7 +208,7 @@ def _fast_unit(unit: WorkUnit, cells_path: Path, started: float) -> list[dict[st
     for index, cell in enumerate(cells):
         if is_complete(cells_path / cell.cell_id):
             continue
-        agent = result.to_agent(index)
+        agent = agents[index]
         agent.config_name = cell.config
         # A unit's cells differ in seed, and with ``batch: entry`` in α and penalize too.
         mine = (table["seed"] == cell.seed) & (table["alpha"] == cell.alpha) & (table["penalize"] == cell.penalize)
